@@ -1,0 +1,393 @@
+"""TOML scene configuration: parse, validate, resolve, build (``pardem run``).
+
+Every key is checked against :data:`SCHEMA` before anything runs; errors are
+one line and name the key path and the rule (``ConfigError``). ``--set
+key.path=value`` overrides are applied before validation. The resolved
+configuration (defaults filled in) is what a run writes to ``config.resolved.toml``.
+
+Layout (units SI; see README "Scene files")::
+
+    [simulation]  gravity, dt | dt_fraction, skin, seed, max_overlap_fraction,
+                  allow_initial_overlap
+    [domain]      lo, hi, periodic
+    [materials.NAME]  density, youngs_modulus, poisson_ratio
+    [[contacts]]  materials = [A, B], model = linear | hertz_mindlin | eepa, + model keys
+    [species.NAME]  shape = sphere | paired | clump, radius | diameter | spheres, material,
+                    radius_distribution
+    [[walls]]     name, type = plane | cylinder | cone, material, geometry keys, motion
+    [[bodies]]    species, positions, velocities   (explicit placement)
+    [[insert]]    species, count | solid_volume, region, batch, batch_interval, velocity
+    [run]         steps | until, log_interval
+"""
+from __future__ import annotations
+
+import copy
+import math
+import tomllib
+from typing import Any
+
+import numpy as np
+
+
+class ConfigError(ValueError):
+    """Invalid configuration; the message names the key path and the rule."""
+
+
+REQ = object()  # marker: required
+
+_NUM = (int, float)
+
+
+def _vec3(v):
+    return isinstance(v, list) and len(v) == 3 and all(isinstance(x, _NUM) and not isinstance(x, bool) for x in v)
+
+
+def _bool3(v):
+    return isinstance(v, list) and len(v) == 3 and all(isinstance(x, bool) for x in v)
+
+
+# key: (type or predicate, default, rule text)
+_T = {
+    "num": (lambda v: isinstance(v, _NUM) and not isinstance(v, bool), "a number"),
+    "int": (lambda v: isinstance(v, int) and not isinstance(v, bool), "an integer"),
+    "str": (lambda v: isinstance(v, str), "a string"),
+    "bool": (lambda v: isinstance(v, bool), "true or false"),
+    "vec3": (_vec3, "a list of 3 numbers"),
+    "bool3": (_bool3, "a list of 3 booleans"),
+    "pair": (lambda v: isinstance(v, list) and len(v) == 2 and all(isinstance(x, str) for x in v),
+             "a list of 2 material names"),
+    "num2": (lambda v: isinstance(v, list) and len(v) == 2 and all(isinstance(x, _NUM) for x in v),
+             "a list of 2 numbers"),
+    "table": (lambda v: isinstance(v, dict), "a table"),
+    "points": (lambda v: isinstance(v, list) and all(_vec3(p) for p in v), "a list of [x, y, z] points"),
+    "spheres": (lambda v: isinstance(v, list) and len(v) >= 1 and all(
+        isinstance(p, list) and len(p) == 4 and all(isinstance(x, _NUM) for x in p) for p in v),
+        "a list of [x, y, z, r] spheres"),
+}
+
+SIMULATION = {"gravity": ("vec3", [0.0, 0.0, -9.81]), "dt": ("num", None), "dt_fraction": ("num", None),
+              "skin": ("num", None), "seed": ("int", 0), "max_overlap_fraction": ("num", 0.5),
+              "allow_initial_overlap": ("bool", False)}
+DOMAIN = {"lo": ("vec3", REQ), "hi": ("vec3", REQ), "periodic": ("bool3", [False, False, False])}
+MATERIAL = {"density": ("num", REQ), "youngs_modulus": ("num", None), "poisson_ratio": ("num", 0.25),
+            "shear_modulus": ("num", None)}
+CONTACT_COMMON = {"materials": ("pair", REQ), "model": ("str", REQ), "restitution": ("num", 0.4),
+                  "mu": ("num", 0.0), "mu_roll": ("num", 0.0)}
+CONTACT_MODEL = {
+    "linear": {"kn": ("num", REQ), "kt": ("num", None), "kt_ratio": ("num", 2.0 / 7.0),
+               "gamma_n": ("num", 0.0), "gamma_t": ("num", 0.0)},
+    "hertz_mindlin": {},
+    "eepa": {"k1": ("num", REQ), "k2": ("num", REQ), "f0": ("num", 0.0), "kadh": ("num", 0.0),
+             "n": ("num", 1.0), "chi": ("num", None), "kt_ratio": ("num", 2.0 / 7.0), "kt": ("num", None),
+             "friction_limit": ("str", "adhesive")},
+}
+SPECIES = {"shape": ("str", REQ), "material": ("str", REQ), "radius": ("num", None), "diameter": ("num", None),
+           "spheres": ("spheres", None), "radius_distribution": ("table", None)}
+MOTION = {"kind": ("str", "fixed"), "velocity": ("vec3", [0.0, 0.0, 0.0]), "target": ("num", None),
+          "force": ("num", None)}
+WALL = {"name": ("str", REQ), "type": ("str", REQ), "material": ("str", REQ), "point": ("vec3", [0.0, 0.0, 0.0]),
+        "normal": ("vec3", [0.0, 0.0, 1.0]), "axis": ("vec3", [0.0, 0.0, 1.0]), "radius": ("num", None),
+        "half_angle_deg": ("num", None), "h_range": ("num2", None), "disk_radius": ("num", 0.0),
+        "hole_radius": ("num", 0.0), "motion": ("table", None), "active": ("bool", True)}
+BODIES = {"species": ("str", REQ), "positions": ("points", REQ), "velocities": ("points", None)}
+REGION = {"kind": ("str", REQ), "lo": ("vec3", None), "hi": ("vec3", None), "center": ("num2", None),
+          "radius": ("num", None), "z": ("num2", None)}
+INSERT = {"species": ("str", REQ), "count": ("int", None), "solid_volume": ("num", None), "region": ("table", REQ),
+          "batch": ("int", None), "batch_interval": ("num", 0.0), "velocity": ("vec3", [0.0, 0.0, 0.0]),
+          "seed": ("int", None)}
+RUN = {"steps": ("int", None), "until": ("num", None), "log_interval": ("int", 1000)}
+TOP = {"simulation": "table", "domain": "table", "materials": "table", "contacts": "list", "species": "table",
+       "walls": "list", "bodies": "list", "insert": "list", "run": "table"}
+
+
+def _check_table(data: dict, schema: dict, path: str) -> dict:
+    """Validate keys of one table against a schema; return a copy with defaults filled in."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: must be a table")
+    for key in data:
+        if key not in schema:
+            allowed = ", ".join(sorted(schema))
+            raise ConfigError(f"{path}.{key}: unknown key (allowed: {allowed})")
+    out = {}
+    for key, (kind, default) in schema.items():
+        full = f"{path}.{key}"
+        if key in data:
+            check, rule = _T[kind]
+            if not check(data[key]):
+                raise ConfigError(f"{full}: must be {rule}, got {data[key]!r}")
+            out[key] = data[key]
+        elif default is REQ:
+            raise ConfigError(f"{full}: required value missing")
+        elif default is not None:
+            out[key] = copy.deepcopy(default)
+    return out
+
+
+def _positive(value, path, allow_zero=False):
+    if value is None:
+        return
+    if not (value > 0 or (allow_zero and value == 0)) or not math.isfinite(value):
+        raise ConfigError(f"{path}: must be {'>= 0' if allow_zero else '> 0'}, got {value}")
+
+
+def validate(raw: dict) -> dict:
+    """Validate a parsed TOML scene; return the resolved configuration (defaults filled in)."""
+    for key in raw:
+        if key not in TOP:
+            raise ConfigError(f"{key}: unknown top-level key (allowed: {', '.join(TOP)})")
+    cfg: dict[str, Any] = {}
+    cfg["simulation"] = _check_table(raw.get("simulation", {}), SIMULATION, "simulation")
+    sim = cfg["simulation"]
+    if "dt" in sim and "dt_fraction" in sim:
+        raise ConfigError("simulation.dt: give either dt (s) or dt_fraction (of T_c), not both")
+    if "dt" not in sim and "dt_fraction" not in sim:
+        sim["dt_fraction"] = 0.1
+    _positive(sim.get("dt"), "simulation.dt")
+    _positive(sim.get("dt_fraction"), "simulation.dt_fraction")
+    _positive(sim.get("skin"), "simulation.skin", allow_zero=True)
+    _positive(sim["max_overlap_fraction"], "simulation.max_overlap_fraction")
+    if "domain" not in raw:
+        raise ConfigError("domain: required table missing")
+    cfg["domain"] = _check_table(raw["domain"], DOMAIN, "domain")
+    lo, hi = np.array(cfg["domain"]["lo"]), np.array(cfg["domain"]["hi"])
+    if np.any(hi <= lo):
+        raise ConfigError("domain.hi: must exceed domain.lo on every axis")
+    if not raw.get("materials"):
+        raise ConfigError("materials: at least one material is required")
+    cfg["materials"] = {}
+    for name, mat in raw["materials"].items():
+        m = _check_table(mat, MATERIAL, f"materials.{name}")
+        _positive(m["density"], f"materials.{name}.density")
+        _positive(m.get("youngs_modulus"), f"materials.{name}.youngs_modulus")
+        _positive(m.get("shear_modulus"), f"materials.{name}.shear_modulus")
+        if not -1.0 < m["poisson_ratio"] < 0.5:
+            raise ConfigError(f"materials.{name}.poisson_ratio: must lie in (-1, 0.5), got {m['poisson_ratio']}")
+        cfg["materials"][name] = m
+    cfg["contacts"] = []
+    for k, c in enumerate(raw.get("contacts", [])):
+        path = f"contacts[{k}]"
+        model = c.get("model") if isinstance(c, dict) else None
+        if model not in CONTACT_MODEL:
+            raise ConfigError(f"{path}.model: must be one of {', '.join(CONTACT_MODEL)}, got {model!r}")
+        cc = _check_table(c, {**CONTACT_COMMON, **CONTACT_MODEL[model]}, path)
+        for mname in cc["materials"]:
+            if mname not in cfg["materials"]:
+                raise ConfigError(f"{path}.materials: unknown material '{mname}'")
+        e = cc["restitution"]
+        if not 0 < e <= 1:
+            raise ConfigError(f"{path}.restitution: must lie in (0, 1], got {e}")
+        if cc["mu"] < 0:
+            raise ConfigError(f"{path}.mu: must be >= 0, got {cc['mu']}")
+        if cc["mu_roll"] < 0:
+            raise ConfigError(f"{path}.mu_roll: must be >= 0, got {cc['mu_roll']}")
+        if model == "linear":
+            _positive(cc["kn"], f"{path}.kn")
+            _positive(cc.get("kt"), f"{path}.kt", allow_zero=True)
+            _positive(cc["kt_ratio"], f"{path}.kt_ratio", allow_zero=True)
+        if model == "eepa":
+            _positive(cc["k1"], f"{path}.k1")
+            _positive(cc["k2"], f"{path}.k2")
+            if cc["k2"] < cc["k1"]:
+                raise ConfigError(f"{path}.k2: must be >= k1 (k2 = {cc['k2']} < k1 = {cc['k1']})")
+            if cc["f0"] > 0:
+                raise ConfigError(f"{path}.f0: constant adhesion must be <= 0 (attractive), got {cc['f0']}")
+            _positive(cc["kadh"], f"{path}.kadh", allow_zero=True)
+            _positive(cc["n"], f"{path}.n")
+            _positive(cc.get("chi"), f"{path}.chi")
+            _positive(cc["kt_ratio"], f"{path}.kt_ratio", allow_zero=True)
+            if cc["friction_limit"] not in ("adhesive", "coulomb"):
+                raise ConfigError(f"{path}.friction_limit: must be 'adhesive' or 'coulomb', got {cc['friction_limit']!r}")
+        if model == "hertz_mindlin":
+            for mname in cc["materials"]:
+                mt = cfg["materials"][mname]
+                if "youngs_modulus" not in mt and "shear_modulus" not in mt:
+                    raise ConfigError(f"materials.{mname}.youngs_modulus: required for hertz_mindlin contacts")
+        cfg["contacts"].append(cc)
+    cfg["species"] = {}
+    for name, sp in raw.get("species", {}).items():
+        path = f"species.{name}"
+        s = _check_table(sp, SPECIES, path)
+        if s["material"] not in cfg["materials"]:
+            raise ConfigError(f"{path}.material: unknown material '{s['material']}'")
+        shape = s["shape"]
+        if shape == "sphere":
+            if "radius" not in s:
+                raise ConfigError(f"{path}.radius: required value missing for shape 'sphere'")
+            _positive(s["radius"], f"{path}.radius")
+        elif shape == "paired":
+            if "diameter" not in s:
+                raise ConfigError(f"{path}.diameter: required value missing for shape 'paired'")
+            _positive(s["diameter"], f"{path}.diameter")
+        elif shape == "clump":
+            if "spheres" not in s:
+                raise ConfigError(f"{path}.spheres: required value missing for shape 'clump'")
+            for j, sph in enumerate(s["spheres"]):
+                _positive(sph[3], f"{path}.spheres[{j}] radius")
+        else:
+            raise ConfigError(f"{path}.shape: must be sphere, paired or clump, got {shape!r}")
+        dist = s.get("radius_distribution")
+        if dist is not None:
+            kind = dist.get("kind")
+            if kind == "uniform":
+                if not 0 < dist.get("min", 0) <= dist.get("max", 0):
+                    raise ConfigError(f"{path}.radius_distribution: uniform needs 0 < min <= max")
+            elif kind == "lognormal":
+                if not dist.get("median", 0) > 0 or dist.get("sigma", -1) < 0:
+                    raise ConfigError(f"{path}.radius_distribution: lognormal needs median > 0 and sigma >= 0")
+            else:
+                raise ConfigError(f"{path}.radius_distribution.kind: must be 'uniform' or 'lognormal', got {kind!r}")
+        cfg["species"][name] = s
+    cfg["walls"] = []
+    names = set()
+    for k, w in enumerate(raw.get("walls", [])):
+        path = f"walls[{k}]"
+        ww = _check_table(w, WALL, path)
+        if ww["name"] in names:
+            raise ConfigError(f"{path}.name: wall name '{ww['name']}' used twice")
+        names.add(ww["name"])
+        if ww["material"] not in cfg["materials"]:
+            raise ConfigError(f"{path}.material: unknown material '{ww['material']}'")
+        if ww["type"] not in ("plane", "cylinder", "cone"):
+            raise ConfigError(f"{path}.type: must be plane, cylinder or cone, got {ww['type']!r}")
+        if ww["type"] == "cylinder":
+            if "radius" not in ww:
+                raise ConfigError(f"{path}.radius: required value missing for a cylinder")
+            _positive(ww["radius"], f"{path}.radius")
+        if ww["type"] == "cone":
+            a = ww.get("half_angle_deg")
+            if a is None or not 0 < a < 90:
+                raise ConfigError(f"{path}.half_angle_deg: hopper half-angle must lie in (0, 90) degrees, got {a}")
+        _positive(ww["disk_radius"], f"{path}.disk_radius", allow_zero=True)
+        _positive(ww["hole_radius"], f"{path}.hole_radius", allow_zero=True)
+        motion = _check_table(ww.get("motion", {}), MOTION, f"{path}.motion")
+        if motion["kind"] not in ("fixed", "constant_velocity", "to_position", "until_force"):
+            raise ConfigError(f"{path}.motion.kind: must be fixed, constant_velocity, to_position or until_force")
+        if motion["kind"] == "to_position" and "target" not in motion:
+            raise ConfigError(f"{path}.motion.target: required for to_position")
+        if motion["kind"] == "until_force" and "force" not in motion:
+            raise ConfigError(f"{path}.motion.force: required for until_force")
+        ww["motion"] = motion
+        cfg["walls"].append(ww)
+    cfg["bodies"] = []
+    for k, b in enumerate(raw.get("bodies", [])):
+        bb = _check_table(b, BODIES, f"bodies[{k}]")
+        if bb["species"] not in cfg["species"]:
+            raise ConfigError(f"bodies[{k}].species: unknown species '{bb['species']}'")
+        if "velocities" in bb and len(bb["velocities"]) != len(bb["positions"]):
+            raise ConfigError(f"bodies[{k}].velocities: need one velocity per position")
+        cfg["bodies"].append(bb)
+    cfg["insert"] = []
+    for k, ins in enumerate(raw.get("insert", [])):
+        path = f"insert[{k}]"
+        ii = _check_table(ins, INSERT, path)
+        if ii["species"] not in cfg["species"]:
+            raise ConfigError(f"{path}.species: unknown species '{ii['species']}'")
+        if ("count" in ii) == ("solid_volume" in ii):
+            raise ConfigError(f"{path}: give exactly one of count or solid_volume")
+        _positive(ii.get("count"), f"{path}.count")
+        _positive(ii.get("solid_volume"), f"{path}.solid_volume")
+        _positive(ii.get("batch"), f"{path}.batch")
+        reg = _check_table(ii["region"], REGION, f"{path}.region")
+        if reg["kind"] == "box":
+            if "lo" not in reg or "hi" not in reg:
+                raise ConfigError(f"{path}.region: a box region needs lo and hi")
+        elif reg["kind"] == "cylinder":
+            if "center" not in reg or "radius" not in reg or "z" not in reg:
+                raise ConfigError(f"{path}.region: a cylinder region needs center, radius and z")
+        else:
+            raise ConfigError(f"{path}.region.kind: must be 'box' or 'cylinder', got {reg['kind']!r}")
+        ii["region"] = reg
+        cfg["insert"].append(ii)
+    cfg["run"] = _check_table(raw.get("run", {}), RUN, "run")
+    if "steps" in cfg["run"] and "until" in cfg["run"]:
+        raise ConfigError("run.steps: give either steps or until, not both")
+    _positive(cfg["run"].get("steps"), "run.steps")
+    _positive(cfg["run"].get("until"), "run.until")
+    _positive(cfg["run"]["log_interval"], "run.log_interval")
+    # every material pair that can touch needs a contact model
+    defined = {tuple(sorted(c["materials"])) for c in cfg["contacts"]}
+    body_mats = {s["material"] for s in cfg["species"].values()}
+    wall_mats = {w["material"] for w in cfg["walls"]}
+    for a in sorted(body_mats):
+        for b in sorted(body_mats | wall_mats):
+            if tuple(sorted((a, b))) not in defined:
+                raise ConfigError(f"contacts: no contact model for materials '{a}' and '{b}'")
+    return cfg
+
+
+def parse_value(text: str):
+    """Parse a ``--set`` value as TOML (numbers, booleans, lists, quoted strings) or a bare string."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def apply_overrides(raw: dict, overrides: list[str]) -> dict:
+    """Apply ``key.path=value`` overrides (list items by index: ``walls.0.motion.velocity``)."""
+    raw = copy.deepcopy(raw)
+    for item in overrides or []:
+        if "=" not in item:
+            raise ConfigError(f"--set {item}: expected key.path=value")
+        key, value = item.split("=", 1)
+        parts = key.strip().split(".")
+        node = raw
+        for p in parts[:-1]:
+            if isinstance(node, list):
+                if not p.isdigit() or int(p) >= len(node):
+                    raise ConfigError(f"--set {key}: no list item {p}")
+                node = node[int(p)]
+            else:
+                node = node.setdefault(p, {})
+        last = parts[-1]
+        if isinstance(node, list):
+            node[int(last)] = parse_value(value)
+        else:
+            node[last] = parse_value(value)
+    return raw
+
+
+def load(path, overrides=None) -> dict:
+    """Read, override and validate a TOML scene file; returns the resolved configuration."""
+    try:
+        with open(path, "rb") as fh:
+            raw = tomllib.load(fh)
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such configuration file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML ({exc})") from None
+    return validate(apply_overrides(raw, overrides))
+
+
+def to_toml(cfg: dict) -> str:
+    """Serialise a resolved configuration as TOML (tables, arrays of tables, inline tables)."""
+    def val(v):
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, (int, float)):
+            return repr(float(v)) if isinstance(v, float) else str(v)
+        if isinstance(v, str):
+            return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+        if isinstance(v, (list, tuple)):
+            return "[" + ", ".join(val(x) for x in v) + "]"
+        if isinstance(v, dict):
+            return "{" + ", ".join(f"{k} = {val(x)}" for k, x in v.items()) + "}"
+        raise TypeError(type(v))
+
+    lines = []
+    for top, body in cfg.items():
+        if isinstance(body, list):
+            for item in body:
+                lines.append(f"[[{top}]]")
+                lines += [f"{k} = {val(v)}" for k, v in item.items()]
+                lines.append("")
+        elif top in ("materials", "species"):
+            for name, item in body.items():
+                lines.append(f"[{top}.{name}]")
+                lines += [f"{k} = {val(v)}" for k, v in item.items()]
+                lines.append("")
+        else:
+            lines.append(f"[{top}]")
+            lines += [f"{k} = {val(v)}" for k, v in body.items()]
+            lines.append("")
+    return "\n".join(lines)

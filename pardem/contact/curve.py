@@ -1,0 +1,85 @@
+"""Drive one contact through a prescribed overlap history (``pardem curve``, SPEC §2).
+
+Users calibrate contact parameters with this: the overlap follows straight
+segments between waypoints, quasi-statically (v_n = 0, so no damping), and
+every sample is evaluated by :func:`pardem.contact.models.normal_force`, the
+very kernel the simulation's contact loops call. When the overlap drops to
+zero or below, the contact separates and its state (plastic overlap) is
+dropped, as in the simulation.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from pardem.contact.models import P_MU, P_N, normal_force
+
+
+def overlap_path(waypoints, points_per_segment: int) -> np.ndarray:
+    """Overlaps (m) along straight segments: the first waypoint, then ``points`` samples per segment."""
+    w = np.asarray(waypoints, dtype=float)
+    if w.ndim != 1 or w.size < 2:
+        raise ValueError("path: give at least two overlap waypoints")
+    if points_per_segment < 1:
+        raise ValueError("points: must be >= 1")
+    out = [w[:1]]
+    frac = np.arange(1, points_per_segment + 1) / points_per_segment
+    for a, b in zip(w[:-1], w[1:]):
+        out.append(a + (b - a) * frac)
+    return np.concatenate(out)
+
+
+def drive_contact(row, overlaps, m_eff=1.0, r_eff=1.0) -> dict:
+    """Evaluate the contact law of parameter row ``row`` along ``overlaps`` (m).
+
+    Returns arrays ``overlap`` (m), ``force`` (hysteretic spring force, N,
+    positive repulsive), ``friction_limit`` (N: μ times the model's friction
+    base), ``branch`` (EEPA branch 0/1/2, -1 for other models or no contact)
+    and ``plastic_overlap`` (m).
+    """
+    row = np.asarray(row, dtype=float)
+    n = len(overlaps)
+    force = np.zeros(n)
+    limit = np.zeros(n)
+    branch = np.full(n, -1, dtype=np.int64)
+    plastic = np.zeros(n)
+    dp = 0.0
+    for k, delta in enumerate(overlaps):
+        if delta <= 0.0:
+            dp = 0.0
+            continue
+        fn, base, _kt, dp, br = normal_force(row, float(delta), 0.0, m_eff, r_eff, dp)
+        force[k] = fn
+        limit[k] = row[P_MU] * base
+        branch[k] = br
+        plastic[k] = dp if row[P_N] == 1.0 else dp ** (1.0 / row[P_N])
+    return {"overlap": np.asarray(overlaps, float), "force": force, "friction_limit": limit,
+            "branch": branch, "plastic_overlap": plastic}
+
+
+def write_curve_csv(curve: dict, path) -> None:
+    """CSV with columns overlap,force,friction_limit,branch (SI units)."""
+    data = np.column_stack([curve["overlap"], curve["force"], curve["friction_limit"], curve["branch"]])
+    np.savetxt(path, data, delimiter=",", header="overlap,force,friction_limit,branch", comments="",
+               fmt=["%.17g", "%.17g", "%.17g", "%d"])
+
+
+def plot_curve(curve: dict, path, title="") -> None:
+    """Force–overlap plot (PNG) of a driven contact, coloured by EEPA branch."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(6, 4.2))
+    ax.plot(curve["overlap"] * 1e6, curve["force"], "-", color="0.6", lw=1)
+    names = {0: "virgin loading", 1: "unloading/reloading", 2: "adhesive"}
+    for br, name in names.items():
+        m = curve["branch"] == br
+        if m.any():
+            ax.plot(curve["overlap"][m] * 1e6, curve["force"][m], ".", ms=3, label=name)
+    ax.axhline(0, color="k", lw=0.5)
+    ax.set_xlabel("overlap δ (µm)")
+    ax.set_ylabel("normal spring force (N)")
+    ax.set_title(title)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

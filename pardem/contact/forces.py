@@ -1,0 +1,284 @@
+"""Contact force loops: particle–particle pairs and particle–wall contacts (SPEC §2).
+
+Both loops share :func:`resolve_contact`: given the geometry of one contact
+(normal, overlap, lever arms from the bodies' centres of mass, body
+velocities) and the contact's material-pair parameter row, it evaluates the
+normal law, the incremental tangential spring with history (rotated into the
+current tangent plane, sliding at the friction limit) and rolling friction
+(constant directional torque), and returns the force on body i and the two
+torques. Forces are accumulated in list order; pair lists are ordered by
+global id, so sums do not depend on storage order or rank count.
+
+History row layout (``HIST_*``): tangential spring force on i (N, 3 values)
+and the EEPA plastic state δ_p^n (m^n; δ_p itself for n = 1). A scene with no friction and no EEPA
+contact passes a history array with zero columns and pays nothing for it.
+Contact data is dropped (zeroed) when the contact separates (SPEC §2.3).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from pardem.contact.models import P_MU, P_MU_ROLL, normal_force, tangential_damping
+from pardem.walls.geometry import wall_overlap
+
+HIST_FT = 0
+HIST_PLASTIC = 3
+HISTORY_COLUMNS = 4
+
+STAT_MAX_OVERLAP_RATIO = 0
+STAT_CONTACTS = 1
+STAT_ELASTIC_ENERGY = 2
+N_STATS = 3
+
+
+@njit(cache=True)
+def resolve_contact(row, delta, nx, ny, nz, vrx, vry, vrz, wrx, wry, wrz, m_eff, r_eff,
+                    r_i, r_j, inertia_i, inertia_j, hist, k, use_history, dt):
+    """Force of one contact on body i (SPEC §2), updating its history row ``hist[k]``.
+
+    ``(nx, ny, nz)``: unit normal from i to j; ``delta``: overlap (m);
+    ``vr``: velocity of i's contact point relative to j's (m/s); ``wr``: relative
+    angular velocity ω_i − ω_j (rad/s); ``r_i, r_j``: sphere radii for rolling
+    friction (m; r_j = 0 for a wall); ``inertia_*``: scalar moments (kg m²) that
+    cap the rolling torque so it never reverses the rotation within one step.
+
+    Returns ``(fx, fy, fz, rtx_i, rty_i, rtz_i, rtx_j, rty_j, rtz_j, fn)``:
+    the force on i (N), the rolling torques on i and j (N m), and the normal force.
+    """
+    vn = vrx * nx + vry * ny + vrz * nz      # d(delta)/dt > 0 approaching
+    plastic = 0.0
+    if use_history:
+        plastic = hist[k, HIST_PLASTIC]
+    fn, base, k_t, plastic_new, branch = normal_force(row, delta, vn, m_eff, r_eff, plastic)
+    fx = -fn * nx
+    fy = -fn * ny
+    fz = -fn * nz
+    mu = row[P_MU]
+    if use_history:
+        hist[k, HIST_PLASTIC] = plastic_new
+        if mu > 0.0:
+            vtx = vrx - vn * nx
+            vty = vry - vn * ny
+            vtz = vrz - vn * nz
+            sx = hist[k, 0]
+            sy = hist[k, 1]
+            sz = hist[k, 2]
+            old = math.sqrt(sx * sx + sy * sy + sz * sz)
+            if old > 0.0:
+                sn = sx * nx + sy * ny + sz * nz
+                sx -= sn * nx
+                sy -= sn * ny
+                sz -= sn * nz
+                new = math.sqrt(sx * sx + sy * sy + sz * sz)
+                if new > 0.0:
+                    scale = old / new
+                    sx *= scale
+                    sy *= scale
+                    sz *= scale
+            sx -= k_t * vtx * dt
+            sy -= k_t * vty * dt
+            sz -= k_t * vtz * dt
+            limit = mu * base
+            mag = math.sqrt(sx * sx + sy * sy + sz * sz)
+            if mag > limit:
+                scale = limit / mag if mag > 0.0 else 0.0
+                sx *= scale
+                sy *= scale
+                sz *= scale
+                fx += sx
+                fy += sy
+                fz += sz
+            else:
+                beta_t = tangential_damping(row, k_t, m_eff)
+                fx += sx - beta_t * vtx
+                fy += sy - beta_t * vty
+                fz += sz - beta_t * vtz
+            hist[k, 0] = sx
+            hist[k, 1] = sy
+            hist[k, 2] = sz
+    rtx_i = 0.0
+    rty_i = 0.0
+    rtz_i = 0.0
+    rtx_j = 0.0
+    rty_j = 0.0
+    rtz_j = 0.0
+    mu_r = row[P_MU_ROLL]
+    if mu_r > 0.0:
+        wmag = math.sqrt(wrx * wrx + wry * wry + wrz * wrz)
+        if wmag > 0.0:
+            t_i = mu_r * abs(fn) * r_i
+            cap = inertia_i * wmag / dt
+            if t_i > cap:
+                t_i = cap
+            rtx_i = -t_i * wrx / wmag
+            rty_i = -t_i * wry / wmag
+            rtz_i = -t_i * wrz / wmag
+            if r_j > 0.0:
+                t_j = mu_r * abs(fn) * r_j
+                cap = inertia_j * wmag / dt
+                if t_j > cap:
+                    t_j = cap
+                rtx_j = t_j * wrx / wmag
+                rty_j = t_j * wry / wmag
+                rtz_j = t_j * wrz / wmag
+    return fx, fy, fz, rtx_i, rty_i, rtz_i, rtx_j, rty_j, rtz_j, fn
+
+
+@njit(cache=True)
+def pair_forces(pair_i, pair_j, pair_shift, n_pairs, box_len,
+                elem_pos, elem_radius, elem_body, elem_material,
+                body_pos, body_vel, body_omega, body_mass, body_inertia,
+                mat_row, params, history, dt,
+                force, torque, pair_overlap, pair_fn, stats):
+    """Accumulate particle–particle contact forces and torques on bodies (SPEC §2).
+
+    ``pair_i, pair_j, pair_shift`` (element indices and periodic image, the
+    partner position being ``elem_pos[j] + shift*box_len``) come from the
+    Verlet list. Writes per-pair overlap (m; <= 0 when apart) and normal force
+    (N), and updates ``stats`` (max δ/R, contact count, elastic energy of
+    linear/EEPA springs ∫f dδ estimate in J).
+    """
+    use_history = history.shape[1] > 0
+    for k in range(n_pairs):
+        i = pair_i[k]
+        j = pair_j[k]
+        dx = elem_pos[j, 0] + pair_shift[k, 0] * box_len[0] - elem_pos[i, 0]
+        dy = elem_pos[j, 1] + pair_shift[k, 1] * box_len[1] - elem_pos[i, 1]
+        dz = elem_pos[j, 2] + pair_shift[k, 2] * box_len[2] - elem_pos[i, 2]
+        r_i = elem_radius[i]
+        r_j = elem_radius[j]
+        dist2 = dx * dx + dy * dy + dz * dz
+        rsum = r_i + r_j
+        if dist2 >= rsum * rsum:
+            pair_overlap[k] = rsum - math.sqrt(dist2)
+            pair_fn[k] = 0.0
+            if use_history:
+                for c in range(history.shape[1]):
+                    history[k, c] = 0.0
+            continue
+        dist = math.sqrt(dist2)
+        delta = rsum - dist
+        nx = dx / dist
+        ny = dy / dist
+        nz = dz / dist
+        bi = elem_body[i]
+        bj = elem_body[j]
+        # lever arms from the centres of mass to the contact point
+        ci = r_i - 0.5 * delta
+        cj = r_j - 0.5 * delta
+        aix = elem_pos[i, 0] - body_pos[bi, 0] + ci * nx
+        aiy = elem_pos[i, 1] - body_pos[bi, 1] + ci * ny
+        aiz = elem_pos[i, 2] - body_pos[bi, 2] + ci * nz
+        ajx = elem_pos[j, 0] - body_pos[bj, 0] - cj * nx
+        ajy = elem_pos[j, 1] - body_pos[bj, 1] - cj * ny
+        ajz = elem_pos[j, 2] - body_pos[bj, 2] - cj * nz
+        wix = body_omega[bi, 0]
+        wiy = body_omega[bi, 1]
+        wiz = body_omega[bi, 2]
+        wjx = body_omega[bj, 0]
+        wjy = body_omega[bj, 1]
+        wjz = body_omega[bj, 2]
+        vrx = body_vel[bi, 0] + wiy * aiz - wiz * aiy - body_vel[bj, 0] - (wjy * ajz - wjz * ajy)
+        vry = body_vel[bi, 1] + wiz * aix - wix * aiz - body_vel[bj, 1] - (wjz * ajx - wjx * ajz)
+        vrz = body_vel[bi, 2] + wix * aiy - wiy * aix - body_vel[bj, 2] - (wjx * ajy - wjy * ajx)
+        mi = body_mass[bi]
+        mj = body_mass[bj]
+        m_eff = mi * mj / (mi + mj)
+        r_eff = r_i * r_j / rsum
+        row = params[mat_row[elem_material[i], elem_material[j]]]
+        fx, fy, fz, rix, riy, riz, rjx, rjy, rjz, fn = resolve_contact(
+            row, delta, nx, ny, nz, vrx, vry, vrz, wix - wjx, wiy - wjy, wiz - wjz,
+            m_eff, r_eff, r_i, r_j, body_inertia[bi], body_inertia[bj], history, k, use_history, dt)
+        force[bi, 0] += fx
+        force[bi, 1] += fy
+        force[bi, 2] += fz
+        force[bj, 0] -= fx
+        force[bj, 1] -= fy
+        force[bj, 2] -= fz
+        torque[bi, 0] += aiy * fz - aiz * fy + rix
+        torque[bi, 1] += aiz * fx - aix * fz + riy
+        torque[bi, 2] += aix * fy - aiy * fx + riz
+        torque[bj, 0] -= ajy * fz - ajz * fy - rjx
+        torque[bj, 1] -= ajz * fx - ajx * fz - rjy
+        torque[bj, 2] -= ajx * fy - ajy * fx - rjz
+        pair_overlap[k] = delta
+        pair_fn[k] = fn
+        ratio = delta / min(r_i, r_j)
+        if ratio > stats[STAT_MAX_OVERLAP_RATIO]:
+            stats[STAT_MAX_OVERLAP_RATIO] = ratio
+        stats[STAT_CONTACTS] += 1.0
+
+
+@njit(cache=True)
+def wall_forces(elem_pos, elem_radius, elem_body, elem_material,
+                body_pos, body_vel, body_omega, body_mass, body_inertia,
+                wall_type, wall_geom, wall_shift, wall_vel, wall_active, wall_material,
+                mat_row, params, wall_history, dt,
+                force, torque, wall_force, wall_contacts, stats):
+    """Accumulate particle–wall contact forces (SPEC §2, R* = R_i, m* = m_i).
+
+    ``wall_history`` has shape (n_elements, n_walls, HISTORY_COLUMNS) or
+    zero columns when no wall contact needs history. ``wall_force[w]``
+    receives the force the particles exert on wall w (N); ``wall_contacts[w]``
+    the number of touching spheres.
+    """
+    n_elem = elem_pos.shape[0]
+    n_wall = wall_type.shape[0]
+    use_history = wall_history.shape[2] > 0
+    for i in range(n_elem):
+        b = elem_body[i]
+        r_i = elem_radius[i]
+        for w in range(n_wall):
+            if not wall_active[w]:
+                continue
+            delta, nx, ny, nz = wall_overlap(wall_type[w], wall_geom[w], wall_shift[w, 0], wall_shift[w, 1],
+                                             wall_shift[w, 2], elem_pos[i, 0], elem_pos[i, 1], elem_pos[i, 2], r_i)
+            if delta <= 0.0:
+                if use_history:
+                    for c in range(wall_history.shape[2]):
+                        wall_history[i, w, c] = 0.0
+                continue
+            ci = r_i - 0.5 * delta
+            ax = elem_pos[i, 0] - body_pos[b, 0] + ci * nx
+            ay = elem_pos[i, 1] - body_pos[b, 1] + ci * ny
+            az = elem_pos[i, 2] - body_pos[b, 2] + ci * nz
+            wx = body_omega[b, 0]
+            wy = body_omega[b, 1]
+            wz = body_omega[b, 2]
+            vrx = body_vel[b, 0] + wy * az - wz * ay - wall_vel[w, 0]
+            vry = body_vel[b, 1] + wz * ax - wx * az - wall_vel[w, 1]
+            vrz = body_vel[b, 2] + wx * ay - wy * ax - wall_vel[w, 2]
+            row = params[mat_row[elem_material[i], wall_material[w]]]
+            fx, fy, fz, rix, riy, riz, _a, _b, _c, fn = resolve_contact(
+                row, delta, nx, ny, nz, vrx, vry, vrz, wx, wy, wz, body_mass[b], r_i,
+                r_i, 0.0, body_inertia[b], 0.0, wall_history[i], w, use_history, dt)
+            force[b, 0] += fx
+            force[b, 1] += fy
+            force[b, 2] += fz
+            torque[b, 0] += ay * fz - az * fy + rix
+            torque[b, 1] += az * fx - ax * fz + riy
+            torque[b, 2] += ax * fy - ay * fx + riz
+            wall_force[w, 0] -= fx
+            wall_force[w, 1] -= fy
+            wall_force[w, 2] -= fz
+            wall_contacts[w] += 1
+            ratio = delta / r_i
+            if ratio > stats[STAT_MAX_OVERLAP_RATIO]:
+                stats[STAT_MAX_OVERLAP_RATIO] = ratio
+
+
+@njit(cache=True)
+def add_gravity(force, body_mass, gx, gy, gz):
+    """Add m g to every body force (N)."""
+    for b in range(force.shape[0]):
+        force[b, 0] += body_mass[b] * gx
+        force[b, 1] += body_mass[b] * gy
+        force[b, 2] += body_mass[b] * gz
+
+
+def empty_history(n_rows: int, needed: bool) -> np.ndarray:
+    """History array for n_rows contacts; zero columns when the scene needs no history."""
+    return np.zeros((n_rows, HISTORY_COLUMNS if needed else 0))

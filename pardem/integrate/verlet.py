@@ -1,0 +1,176 @@
+"""Velocity-Verlet integration of rigid bodies (SPEC §3).
+
+Translation: kick–drift–kick velocity Verlet. Rotation: the world-frame
+angular momentum L is the integrated variable. Spheres (isotropic inertia)
+rotate by ω = L/I with an exact quaternion update. Clumps use the symplectic
+splitting of Dullweber, Leimkuhler & McLachlan (1997): in the body frame the
+free-rotation flow is split into exact rotations about the principal axes
+x(h/2) y(h/2) z(h) y(h/2) x(h/2). Each sub-rotation turns the body and
+counter-rotates the body-frame momentum, so the world-frame L of a free body
+is conserved to round-off and the scheme is time-reversible.
+
+Quaternions are (w, x, y, z), unit, rotating body frame → world frame.
+"""
+from __future__ import annotations
+
+import math
+
+from numba import njit
+
+
+@njit(cache=True)
+def kick(vel, angmom, force, torque, inv_mass, half_dt, n):
+    """v += (h/m) F, L += h τ for the first n bodies (h = Δt/2, SI units)."""
+    for b in range(n):
+        s = half_dt * inv_mass[b]
+        vel[b, 0] += s * force[b, 0]
+        vel[b, 1] += s * force[b, 1]
+        vel[b, 2] += s * force[b, 2]
+        angmom[b, 0] += half_dt * torque[b, 0]
+        angmom[b, 1] += half_dt * torque[b, 1]
+        angmom[b, 2] += half_dt * torque[b, 2]
+
+
+@njit(cache=True)
+def _rotate_body_axis(q, lb, axis, theta):
+    """Rotate the body by angle theta about its principal axis `axis` (in place on q, lb)."""
+    c = math.cos(0.5 * theta)
+    s = math.sin(0.5 * theta)
+    w0, x0, y0, z0 = q[0], q[1], q[2], q[3]
+    # q <- q * (c, s e_axis)
+    if axis == 0:
+        q[0] = w0 * c - x0 * s
+        q[1] = x0 * c + w0 * s
+        q[2] = y0 * c + z0 * s
+        q[3] = z0 * c - y0 * s
+    elif axis == 1:
+        q[0] = w0 * c - y0 * s
+        q[1] = x0 * c - z0 * s
+        q[2] = y0 * c + w0 * s
+        q[3] = z0 * c + x0 * s
+    else:
+        q[0] = w0 * c - z0 * s
+        q[1] = x0 * c + y0 * s
+        q[2] = y0 * c - x0 * s
+        q[3] = z0 * c + w0 * s
+    # body-frame momentum rotates by -theta about the same axis
+    ct = math.cos(theta)
+    st = math.sin(theta)
+    a1 = (axis + 1) % 3
+    a2 = (axis + 2) % 3
+    u = lb[a1]
+    v = lb[a2]
+    lb[a1] = ct * u + st * v
+    lb[a2] = -st * u + ct * v
+
+
+@njit(cache=True)
+def world_to_body(q, vx, vy, vz):
+    """Components in the body frame of a world vector, R(q)^T v."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    r00 = 1 - 2 * (y * y + z * z)
+    r01 = 2 * (x * y - w * z)
+    r02 = 2 * (x * z + w * y)
+    r10 = 2 * (x * y + w * z)
+    r11 = 1 - 2 * (x * x + z * z)
+    r12 = 2 * (y * z - w * x)
+    r20 = 2 * (x * z - w * y)
+    r21 = 2 * (y * z + w * x)
+    r22 = 1 - 2 * (x * x + y * y)
+    return (r00 * vx + r10 * vy + r20 * vz,
+            r01 * vx + r11 * vy + r21 * vz,
+            r02 * vx + r12 * vy + r22 * vz)
+
+
+@njit(cache=True)
+def body_to_world(q, vx, vy, vz):
+    """World components of a body-frame vector, R(q) v."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    return ((1 - 2 * (y * y + z * z)) * vx + 2 * (x * y - w * z) * vy + 2 * (x * z + w * y) * vz,
+            2 * (x * y + w * z) * vx + (1 - 2 * (x * x + z * z)) * vy + 2 * (y * z - w * x) * vz,
+            2 * (x * z - w * y) * vx + 2 * (y * z + w * x) * vy + (1 - 2 * (x * x + y * y)) * vz)
+
+
+@njit(cache=True)
+def drift(pos, vel, quat, angmom, inertia, isotropic, dt, n, lb):
+    """x += Δt v; orientation advanced by Δt with L fixed (free rotation), first n bodies.
+
+    ``inertia`` (N,3): principal moments (kg m²); ``isotropic`` (N,) bool marks
+    spheres; ``lb`` a work vector of length 3.
+    """
+    for b in range(n):
+        pos[b, 0] += dt * vel[b, 0]
+        pos[b, 1] += dt * vel[b, 1]
+        pos[b, 2] += dt * vel[b, 2]
+        q = quat[b]
+        if isotropic[b]:
+            inv_i = 1.0 / inertia[b, 0]
+            wx = angmom[b, 0] * inv_i
+            wy = angmom[b, 1] * inv_i
+            wz = angmom[b, 2] * inv_i
+            wm = math.sqrt(wx * wx + wy * wy + wz * wz)
+            if wm == 0.0:
+                continue
+            half = 0.5 * wm * dt
+            s = math.sin(half) / wm
+            c = math.cos(half)
+            dw, dx, dy, dz = c, s * wx, s * wy, s * wz
+            w0, x0, y0, z0 = q[0], q[1], q[2], q[3]
+            # q <- dq * q (rotation about a world axis)
+            q[0] = dw * w0 - dx * x0 - dy * y0 - dz * z0
+            q[1] = dw * x0 + dx * w0 + dy * z0 - dz * y0
+            q[2] = dw * y0 - dx * z0 + dy * w0 + dz * x0
+            q[3] = dw * z0 + dx * y0 - dy * x0 + dz * w0
+        else:
+            lx, ly, lz = world_to_body(q, angmom[b, 0], angmom[b, 1], angmom[b, 2])
+            lb[0] = lx
+            lb[1] = ly
+            lb[2] = lz
+            h = 0.5 * dt
+            _rotate_body_axis(q, lb, 0, h * lb[0] / inertia[b, 0])
+            _rotate_body_axis(q, lb, 1, h * lb[1] / inertia[b, 1])
+            _rotate_body_axis(q, lb, 2, dt * lb[2] / inertia[b, 2])
+            _rotate_body_axis(q, lb, 1, h * lb[1] / inertia[b, 1])
+            _rotate_body_axis(q, lb, 0, h * lb[0] / inertia[b, 0])
+        norm = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+        q[0] /= norm
+        q[1] /= norm
+        q[2] /= norm
+        q[3] /= norm
+
+
+@njit(cache=True)
+def angular_velocity(quat, angmom, inertia, isotropic, omega, n):
+    """ω = R I⁻¹ Rᵀ L in the world frame (rad/s) for the first n bodies."""
+    for b in range(n):
+        if isotropic[b]:
+            inv_i = 1.0 / inertia[b, 0]
+            omega[b, 0] = angmom[b, 0] * inv_i
+            omega[b, 1] = angmom[b, 1] * inv_i
+            omega[b, 2] = angmom[b, 2] * inv_i
+        else:
+            q = quat[b]
+            lx, ly, lz = world_to_body(q, angmom[b, 0], angmom[b, 1], angmom[b, 2])
+            ox, oy, oz = body_to_world(q, lx / inertia[b, 0], ly / inertia[b, 1], lz / inertia[b, 2])
+            omega[b, 0] = ox
+            omega[b, 1] = oy
+            omega[b, 2] = oz
+
+
+@njit(cache=True)
+def place_elements(body_pos, quat, elem_body, elem_offset, elem_pos):
+    """World centres of member spheres: x_b + R(q_b) offset (m)."""
+    for e in range(elem_body.shape[0]):
+        b = elem_body[e]
+        ox = elem_offset[e, 0]
+        oy = elem_offset[e, 1]
+        oz = elem_offset[e, 2]
+        if ox == 0.0 and oy == 0.0 and oz == 0.0:
+            elem_pos[e, 0] = body_pos[b, 0]
+            elem_pos[e, 1] = body_pos[b, 1]
+            elem_pos[e, 2] = body_pos[b, 2]
+        else:
+            wx, wy, wz = body_to_world(quat[b], ox, oy, oz)
+            elem_pos[e, 0] = body_pos[b, 0] + wx
+            elem_pos[e, 1] = body_pos[b, 1] + wy
+            elem_pos[e, 2] = body_pos[b, 2] + wz

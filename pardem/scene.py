@@ -1,0 +1,255 @@
+"""Build a :class:`~pardem.engine.Simulation` from a resolved configuration and run it.
+
+``pardem run CONFIG --out DIR`` lands here (via pardem.cli): the scene is
+built and checked completely (contact tables, time step, initial overlaps,
+insertion capacity) before the first step; then rainfall batches and the
+run proceed with progress lines on rank 0, and ``summary.json`` plus
+``config.resolved.toml`` are written into DIR.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+import time
+
+import numpy as np
+
+from pardem.config import ConfigError, to_toml
+from pardem.contact.models import effective_moduli, eepa_row, hertz_row, linear_row, shear_to_young
+from pardem.engine import InstabilityError, SceneError, Simulation
+from pardem.insertion import BoxRegion, CylinderRegion, InsertionError, insert_random, radius_scales
+from pardem.particles.quaternion import random_unit_quaternions
+from pardem.particles.shapes import clump_template, paired_sphere_template, sphere_template
+from pardem.walls.walls import ConstantVelocity, Fixed, MoveToPosition, MoveUntilForce, Wall
+
+
+def make_template(name: str, sp: dict):
+    """Clump template of a species table (SPEC §1)."""
+    if sp["shape"] == "sphere":
+        return sphere_template(sp["radius"], name=name)
+    if sp["shape"] == "paired":
+        return paired_sphere_template(sp["diameter"], name=name)
+    spheres = np.asarray(sp["spheres"], float)
+    return clump_template(spheres[:, :3], spheres[:, 3], name=name)
+
+
+def _youngs(mat: dict) -> float:
+    if "youngs_modulus" in mat:
+        return mat["youngs_modulus"]
+    return shear_to_young(mat["shear_modulus"], mat["poisson_ratio"])
+
+
+def contact_row(c: dict, materials: dict) -> np.ndarray:
+    """Parameter row of a ``[[contacts]]`` entry (pardem.contact.models)."""
+    model = c["model"]
+    if model == "linear":
+        kt = c.get("kt", c["kt_ratio"] * c["kn"])
+        return linear_row(c["kn"], kt, c["restitution"], c["mu"], c["mu_roll"], c["gamma_n"], c["gamma_t"])
+    if model == "eepa":
+        return eepa_row(c["k1"], c["k2"], c["f0"], c["kadh"], c["n"], c.get("chi"), c["kt_ratio"],
+                        c["restitution"], c["mu"], c["mu_roll"], c["friction_limit"], c.get("kt"))
+    a, b = (materials[m] for m in c["materials"])
+    e_star, g_star = effective_moduli(_youngs(a), a["poisson_ratio"], _youngs(b), b["poisson_ratio"])
+    return hertz_row(e_star, g_star, c["restitution"], c["mu"], c["mu_roll"])
+
+
+def make_region(reg: dict):
+    if reg["kind"] == "box":
+        return BoxRegion(tuple(reg["lo"]), tuple(reg["hi"]))
+    return CylinderRegion(tuple(reg["center"]), reg["radius"], reg["z"][0], reg["z"][1])
+
+
+def make_wall(w: dict) -> Wall:
+    m = w["motion"]
+    kind = m["kind"]
+    if kind == "fixed":
+        motion = Fixed()
+    elif kind == "constant_velocity":
+        motion = ConstantVelocity(tuple(m["velocity"]))
+    elif kind == "to_position":
+        motion = MoveToPosition(tuple(m["velocity"]), m["target"])
+    else:
+        motion = MoveUntilForce(tuple(m["velocity"]), m["force"])
+    h = tuple(w["h_range"]) if "h_range" in w else (-math.inf, math.inf)
+    return Wall(name=w["name"], kind=w["type"], material=w["material"], point=tuple(w["point"]),
+                normal=tuple(w["normal"]), axis=tuple(w["axis"]), radius=w.get("radius", 0.0),
+                half_angle=math.radians(w.get("half_angle_deg", 0.0)), h_range=h,
+                disk_radius=w["disk_radius"], hole_radius=w["hole_radius"], motion=motion, active=w["active"])
+
+
+class Scene:
+    """A simulation plus its pending rainfall insertions, built from a resolved config."""
+
+    def __init__(self, cfg: dict):
+        self.cfg = cfg
+        s = cfg["simulation"]
+        d = cfg["domain"]
+        self.sim = Simulation(d["lo"], d["hi"], d["periodic"], s["gravity"], s.get("skin"),
+                              s["max_overlap_fraction"], s["seed"])
+        sim = self.sim
+        for name, m in cfg["materials"].items():
+            e = _youngs(m) if ("youngs_modulus" in m or "shear_modulus" in m) else math.nan
+            sim.add_material(name, m["density"], e, m["poisson_ratio"])
+        for c in cfg["contacts"]:
+            sim.set_contact(c["materials"][0], c["materials"][1], contact_row(c, cfg["materials"]))
+        self.templates = {name: make_template(name, sp) for name, sp in cfg["species"].items()}
+        for w in cfg["walls"]:
+            sim.add_wall(make_wall(w))
+        rng = np.random.default_rng(s["seed"])
+        for k, b in enumerate(cfg["bodies"]):
+            sp = cfg["species"][b["species"]]
+            tmpl = self.templates[b["species"]]
+            pos = np.asarray(b["positions"], float)
+            scales = radius_scales(rng, len(pos), sp.get("radius_distribution"))
+            sim.add_bodies(tmpl, sp["material"], pos, vel=b.get("velocities"), scales=scales)
+        if cfg["bodies"] and not s["allow_initial_overlap"]:
+            self._check_no_overlap()
+        # insertion plans: validate capacity now, before any step
+        self.pending = []
+        for k, ins in enumerate(cfg["insert"]):
+            tmpl = self.templates[ins["species"]]
+            region = make_region(ins["region"])
+            count = ins.get("count")
+            if count is None:
+                count = int(math.ceil(ins["solid_volume"] / tmpl.volume))
+            frac = count * tmpl.volume / region.volume
+            batch = ins.get("batch", count)
+            if batch * tmpl.volume / region.volume > 0.45:
+                raise ConfigError(f"insert[{k}].region: too small for a batch of {batch} bodies of "
+                                  f"'{ins['species']}' (solid fraction {batch * tmpl.volume / region.volume:.2f}"
+                                  f" > 0.45); enlarge the region or reduce insert[{k}].batch")
+            seed = ins.get("seed", s["seed"] + 1000 + k)
+            self.pending.append({"index": k, "cfg": ins, "template": tmpl, "region": region, "remaining": count,
+                                 "batch": batch, "rng": np.random.default_rng(seed), "next_time": 0.0,
+                                 "fraction": frac})
+        self.inserted = 0
+
+    def _check_no_overlap(self):
+        sim = self.sim
+        sim._prepare_tables()
+        sim._rebuild()
+        v = sim.verlet
+        d = sim.elem_pos[v.pair_j] + v.pair_shift * (sim.box_hi - sim.box_lo) - sim.elem_pos[v.pair_i]
+        gap = np.linalg.norm(d, axis=1) - sim.elem_radius[v.pair_i] - sim.elem_radius[v.pair_j]
+        if (gap < 0).any():
+            k = int(np.argmin(gap))
+            a = sim.body_gid[sim.elem_body[v.pair_i[k]]]
+            b = sim.body_gid[sim.elem_body[v.pair_j[k]]]
+            raise ConfigError(f"bodies: bodies {a} and {b} overlap by {-gap[k]:.3g} m initially "
+                              f"(set simulation.allow_initial_overlap = true to permit)")
+
+    def insert_due(self):
+        """Insert the next rainfall batch of every plan whose time has come (SPEC §6.1 step 1)."""
+        sim = self.sim
+        for plan in self.pending:
+            if plan["remaining"] <= 0 or sim.time + 1e-15 < plan["next_time"]:
+                continue
+            n = min(plan["batch"], plan["remaining"])
+            ins = plan["cfg"]
+            sp = self.cfg["species"][ins["species"]]
+            scales = radius_scales(plan["rng"], n, sp.get("radius_distribution"))
+            try:
+                com, quat = insert_random(plan["rng"], plan["region"], plan["template"], n,
+                                          existing_pos=sim.elem_pos, existing_radius=sim.elem_radius,
+                                          scales=scales)
+            except InsertionError as exc:
+                raise InsertionError(f"insert[{plan['index']}]: {exc}") from None
+            sim.add_bodies(plan["template"], sp["material"], com, quat=quat, vel=ins["velocity"], scales=scales)
+            plan["remaining"] -= n
+            plan["next_time"] = sim.time + ins["batch_interval"]
+            self.inserted += n
+
+    @property
+    def inserting(self) -> bool:
+        return any(p["remaining"] > 0 for p in self.pending)
+
+
+class Progress:
+    """Progress lines on rank 0: stage, simulated time, steps/s, ETA (plain lines, flushed)."""
+
+    def __init__(self, stage: str, total_steps: int, enabled: bool = True, stream=None):
+        self.stage = stage
+        self.total = max(int(total_steps), 1)
+        self.enabled = enabled
+        self.stream = stream or sys.stdout
+        self.t0 = time.perf_counter()
+
+    def update(self, done_steps: int, sim_time: float, extra: str = ""):
+        if not self.enabled:
+            return
+        el = time.perf_counter() - self.t0
+        rate = done_steps / el if el > 0 else 0.0
+        eta = (self.total - done_steps) / rate if rate > 0 else math.inf
+        self.stream.write(f"[{self.stage}] step {done_steps}/{self.total}  t = {sim_time:.6g} s  "
+                          f"{rate:,.0f} steps/s  ETA {eta:,.0f} s {extra}\n")
+        self.stream.flush()
+
+
+def run_scene(cfg: dict, out_dir: str, steps=None, until=None, comm=None, overwrite=False) -> dict:
+    """Build, validate and run a scene; write ``summary.json`` and ``config.resolved.toml`` into out_dir."""
+    rank = comm.rank if comm is not None else 0
+    size = comm.size if comm is not None else 1
+    if size > 1:
+        raise SceneError("pardem run: this build runs scenes on 1 rank; the MPI decomposition "
+                         "(issue 4) is not implemented yet; run without mpirun")
+    run = cfg["run"]
+    if steps is None and until is None:
+        steps, until = run.get("steps"), run.get("until")
+    if steps is None and until is None:
+        raise ConfigError("run.steps: give run.steps or run.until (or --steps/--until)")
+    if os.path.exists(os.path.join(out_dir, "summary.json")) and not overwrite:
+        raise ConfigError(f"--out {out_dir}: already holds a run (summary.json); use --overwrite or a new directory")
+    t_wall = time.perf_counter()
+    scene = Scene(cfg)
+    sim = scene.sim
+    scene.insert_due()
+    s = cfg["simulation"]
+    dt, frac = sim.set_time_step(dt=s.get("dt"), fraction=s.get("dt_fraction"))
+    warnings = []
+    if frac > 0.5:
+        warnings.append(f"time step {dt:.3g} s is {frac:.2f} T_c (> 0.5 T_c): expect inaccurate or unstable results")
+    os.makedirs(out_dir, exist_ok=True)
+    with open(os.path.join(out_dir, "config.resolved.toml"), "w") as fh:
+        fh.write(to_toml(cfg))
+    if rank == 0:
+        for w in warnings:
+            print(f"pardem: warning: {w}", file=sys.stderr)
+        print(f"pardem: T_c = {sim.critical_time_step():.4g} s, dt = {dt:.4g} s ({frac:.3f} T_c), "
+              f"{sim.n_bodies} bodies, {len(sim.walls)} walls")
+    total = steps if steps is not None else int(math.ceil(until / dt - 1e-9))
+    progress = Progress("run", total, enabled=(rank == 0))
+    interval = run["log_interval"]
+    done = 0
+    status = "completed"
+    message = ""
+    try:
+        while done < total:
+            chunk = min(interval, total - done)
+            if scene.inserting:
+                nxt = min(p["next_time"] for p in scene.pending if p["remaining"] > 0)
+                chunk = max(1, min(chunk, int(math.ceil((nxt - sim.time) / dt - 1e-9))))
+            sim.run(steps=chunk)
+            done += chunk
+            scene.insert_due()
+            progress.update(done, sim.time, f"bodies {sim.n_bodies} contacts {sim.contacts}")
+    except InstabilityError as exc:
+        status = "unstable"
+        message = str(exc)
+        if rank == 0:
+            print(f"pardem: error: {message}", file=sys.stderr)
+    from pardem.measure import coordination_number, kinetic_energy
+    summary = {
+        "status": status, "message": message, "steps": sim.step_count, "simulated_time_s": sim.time,
+        "wall_time_s": time.perf_counter() - t_wall, "ranks": size, "rebuilds": sim.rebuilds,
+        "migrations": 0, "dt_s": dt, "dt_fraction_of_tc": frac, "critical_time_step_s": sim.critical_time_step(),
+        "bodies": sim.n_bodies, "spheres": int(sim.elem_pos.shape[0]), "contacts": sim.contacts,
+        "coordination_number": coordination_number(sim), "kinetic_energy_J": kinetic_energy(sim),
+        "inserted": scene.inserted, "not_inserted": int(sum(p["remaining"] for p in scene.pending)),
+        "wall_forces_N": {w.name: sim.wall_force[k].tolist() for k, w in enumerate(sim.walls)},
+        "warnings": warnings,
+    }
+    with open(os.path.join(out_dir, "summary.json"), "w") as fh:
+        json.dump(summary, fh, indent=2)
+    return summary

@@ -1,0 +1,106 @@
+"""Sphere–wall contact geometry kernels (SPEC §2 geometry step, walls of §6).
+
+Each wall type has a parameter vector ``geom`` (float64, ``WALL_GEOM_SIZE``
+slots) in its reference position; the wall's current rigid translation
+``shift`` (m) is added to its reference point. :func:`wall_overlap` returns
+the overlap δ (m) of a sphere with the wall and the unit normal n pointing
+from the sphere centre towards the wall (the same orientation as the
+particle–particle normal from i towards j), so one force law serves both.
+
+* ``PLANE``: point p, unit normal (pointing into the particle side), disk
+  radius (0 = infinite; contacts whose foot point lies beyond it are
+  ignored), hole radius (a circular orifice around p; spheres over the hole
+  touch its rim edge only). A plane is one-sided: spheres whose centre is more
+  than half a radius behind it are ignored (they fell through an orifice).
+* ``CYLINDER``: inside of a cylinder (mould, silo): point p on the axis, unit
+  axis a, radius R_c, axial range [h_lo, h_hi] measured from p.
+* ``CONE``: inside of a cone (hopper): apex, unit axis a pointing to the
+  opening, half-angle α (rad), axial range [h_lo, h_hi] from the apex.
+"""
+from __future__ import annotations
+
+import math
+
+from numba import njit
+
+PLANE = 0
+CYLINDER = 1
+CONE = 2
+WALL_TYPES = {"plane": PLANE, "cylinder": CYLINDER, "cone": CONE}
+WALL_GEOM_SIZE = 10
+
+
+@njit(cache=True)
+def wall_overlap(wtype, geom, sx, sy, sz, cx, cy, cz, radius):
+    """Overlap (m) and unit normal (sphere → wall) of a sphere with one wall.
+
+    ``geom``: the wall's parameter vector; ``(sx, sy, sz)``: its current
+    translation (m); ``(cx, cy, cz)``, ``radius``: sphere centre and radius (m).
+    Returns ``(delta, nx, ny, nz)``; delta <= 0 means no contact.
+    """
+    px = geom[0] + sx
+    py = geom[1] + sy
+    pz = geom[2] + sz
+    ax = geom[3]
+    ay = geom[4]
+    az = geom[5]
+    rx = cx - px
+    ry = cy - py
+    rz = cz - pz
+    if wtype == PLANE:
+        d = rx * ax + ry * ay + rz * az
+        if d >= radius or d < -0.5 * radius:
+            return 0.0, 0.0, 0.0, 0.0
+        qx = rx - d * ax
+        qy = ry - d * ay
+        qz = rz - d * az
+        rho = math.sqrt(qx * qx + qy * qy + qz * qz)
+        disk = geom[6]
+        if disk > 0.0 and rho > disk:
+            return 0.0, 0.0, 0.0, 0.0
+        hole = geom[7]
+        if hole > 0.0 and rho < hole:
+            # contact with the orifice rim: nearest point of the rim circle
+            if rho < 1e-300:
+                return 0.0, 0.0, 0.0, 0.0
+            ex = hole * qx / rho - rx
+            ey = hole * qy / rho - ry
+            ez = hole * qz / rho - rz
+            dist = math.sqrt(ex * ex + ey * ey + ez * ez)
+            delta = radius - dist
+            if delta <= 0.0:
+                return 0.0, 0.0, 0.0, 0.0
+            return delta, ex / dist, ey / dist, ez / dist
+        return radius - d, -ax, -ay, -az
+    elif wtype == CYLINDER:
+        h = rx * ax + ry * ay + rz * az
+        if h < geom[7] or h > geom[8]:
+            return 0.0, 0.0, 0.0, 0.0
+        qx = rx - h * ax
+        qy = ry - h * ay
+        qz = rz - h * az
+        rho = math.sqrt(qx * qx + qy * qy + qz * qz)
+        delta = radius + rho - geom[6]
+        if delta <= 0.0 or rho < 1e-300:
+            return 0.0, 0.0, 0.0, 0.0
+        return delta, qx / rho, qy / rho, qz / rho
+    else:
+        h = rx * ax + ry * ay + rz * az
+        if h < geom[7] or h > geom[8]:
+            return 0.0, 0.0, 0.0, 0.0
+        qx = rx - h * ax
+        qy = ry - h * ay
+        qz = rz - h * az
+        rho = math.sqrt(qx * qx + qy * qy + qz * qz)
+        if rho < 1e-300:
+            return 0.0, 0.0, 0.0, 0.0
+        ca = math.cos(geom[6])
+        sa = math.sin(geom[6])
+        d = rho * ca - h * sa  # signed distance to the cone surface, > 0 outside
+        delta = radius + d
+        if delta <= 0.0:
+            return 0.0, 0.0, 0.0, 0.0
+        nx = ca * qx / rho - sa * ax
+        ny = ca * qy / rho - sa * ay
+        nz = ca * qz / rho - sa * az
+        return delta, nx, ny, nz

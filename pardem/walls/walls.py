@@ -1,0 +1,146 @@
+"""Wall objects and their prescribed motion (SPEC §6: platens, mould, hopper).
+
+A wall is a rigid, translating surface (plane, inside of a cylinder, inside
+of a cone; see :mod:`pardem.walls.geometry`). Its motion law is evaluated once
+per time step on the Python side (walls are few) and gives the wall's
+velocity (m/s); the engine integrates the displacement. Motion laws:
+
+* ``Fixed`` – does not move;
+* ``ConstantVelocity(v)`` – moves at v forever;
+* ``MoveToPosition(v, target)`` – moves at speed |v| along v until its
+  displacement component along v reaches ``target`` (m), then stops;
+* ``MoveUntilForce(v, target_force)`` – moves at v until the force the
+  particles exert on it, projected on −v̂ (i.e. the resisting force), reaches
+  ``target_force`` (N), then stops;
+* ``FunctionOfTime(f)`` – displacement (m, 3-vector) = f(t).
+
+The net force the particles exert on every wall is recorded each step.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from pardem.walls.geometry import CONE, CYLINDER, PLANE, WALL_GEOM_SIZE
+
+
+class Motion:
+    """Base motion law: returns the wall velocity (m/s) for the coming step."""
+
+    done = False
+
+    def velocity(self, t: float, dt: float, displacement: np.ndarray, force: np.ndarray) -> np.ndarray:
+        return np.zeros(3)
+
+    def state(self) -> dict:
+        return {"kind": type(self).__name__, "done": self.done}
+
+
+class Fixed(Motion):
+    pass
+
+
+@dataclass
+class ConstantVelocity(Motion):
+    v: tuple
+
+    def velocity(self, t, dt, displacement, force):
+        return np.asarray(self.v, dtype=float)
+
+
+@dataclass
+class MoveToPosition(Motion):
+    v: tuple
+    target: float  # displacement along v̂ at which to stop (m)
+    done: bool = False
+
+    def velocity(self, t, dt, displacement, force):
+        v = np.asarray(self.v, dtype=float)
+        speed = float(np.linalg.norm(v))
+        if self.done or speed == 0.0:
+            return np.zeros(3)
+        along = float(displacement @ v) / speed
+        remaining = self.target - along
+        if remaining <= 0.0:
+            self.done = True
+            return np.zeros(3)
+        if remaining < speed * dt:
+            return v * (remaining / (speed * dt))
+        return v
+
+
+@dataclass
+class MoveUntilForce(Motion):
+    v: tuple
+    target_force: float  # resisting force (N) at which to stop
+    done: bool = False
+
+    def velocity(self, t, dt, displacement, force):
+        v = np.asarray(self.v, dtype=float)
+        speed = float(np.linalg.norm(v))
+        if self.done or speed == 0.0:
+            return np.zeros(3)
+        if float(-(force @ v)) / speed >= self.target_force:
+            self.done = True
+            return np.zeros(3)
+        return v
+
+
+@dataclass
+class FunctionOfTime(Motion):
+    f: Callable[[float], np.ndarray]
+
+    def velocity(self, t, dt, displacement, force):
+        return (np.asarray(self.f(t + dt), dtype=float) - displacement) / dt
+
+
+@dataclass
+class Wall:
+    """A rigid wall: ``kind`` in {"plane", "cylinder", "cone"}; see the geometry module.
+
+    Plane: ``point``, ``normal`` (into the particle side), ``disk_radius``
+    (0 = infinite), ``hole_radius`` (orifice, 0 = none).
+    Cylinder: ``point`` on the axis, ``axis``, ``radius``, ``h_range``.
+    Cone: ``point`` = apex, ``axis`` (towards the opening), ``half_angle`` (rad), ``h_range``.
+    """
+
+    name: str
+    kind: str
+    material: str
+    point: tuple = (0.0, 0.0, 0.0)
+    normal: tuple = (0.0, 0.0, 1.0)
+    axis: tuple = (0.0, 0.0, 1.0)
+    radius: float = 0.0
+    half_angle: float = 0.0
+    h_range: tuple = (-math.inf, math.inf)
+    disk_radius: float = 0.0
+    hole_radius: float = 0.0
+    motion: Motion = field(default_factory=Fixed)
+    active: bool = True
+
+    def geom_vector(self) -> np.ndarray:
+        g = np.zeros(WALL_GEOM_SIZE)
+        g[0:3] = self.point
+        if self.kind == "plane":
+            n = np.asarray(self.normal, float)
+            g[3:6] = n / np.linalg.norm(n)
+            g[6] = self.disk_radius
+            g[7] = self.hole_radius
+        else:
+            a = np.asarray(self.axis, float)
+            g[3:6] = a / np.linalg.norm(a)
+            g[6] = self.radius if self.kind == "cylinder" else self.half_angle
+            g[7] = self.h_range[0]
+            g[8] = self.h_range[1]
+        return g
+
+    @property
+    def type_id(self) -> int:
+        return {"plane": PLANE, "cylinder": CYLINDER, "cone": CONE}[self.kind]
+
+    def area(self) -> float:
+        """Loaded area used for stresses (m²): disk area of a finite plane."""
+        return math.pi * self.disk_radius**2 if self.kind == "plane" and self.disk_radius > 0 else math.nan
