@@ -1,0 +1,176 @@
+"""Friction, rolling friction, energy conservation and rigid-body rotation (SPEC §2.3, §3).
+
+Tolerances are stated per test; each compares against an analytic result.
+"""
+import math
+
+import numpy as np
+import pytest
+
+from pardem.contact.models import eepa_row, linear_row
+from pardem.engine import Simulation
+from pardem.measure import contact_elastic_energy, kinetic_energy
+from pardem.particles.quaternion import quat_rotate
+from pardem.particles.shapes import paired_sphere_template, sphere_template
+from pardem.walls.walls import Wall
+
+D = 1e-3
+RHO = 2500.0
+G = 9.81
+
+
+def _incline(theta, mu, row_factory):
+    """A paired sphere lying along the slope on a plane; the slope is made by tilting gravity."""
+    g = (G * math.sin(theta), 0.0, -G * math.cos(theta))
+    sim = Simulation([-1, -0.01, -0.01], [1, 0.01, 0.01], gravity=g, skin=1e-4)
+    sim.add_material("p", RHO)
+    sim.add_material("w", 7800.0)
+    row = row_factory(mu)
+    sim.set_contact("p", "p", row)
+    sim.set_contact("p", "w", row)
+    sim.add_wall(Wall("slope", "plane", "w", point=(0, 0, 0), normal=(0, 0, 1)))
+    tmpl = paired_sphere_template(D)
+    sim.add_bodies(tmpl, "p", [[0, 0, D / 2 - 1e-8]])
+    sim.set_time_step(fraction=0.05)
+    return sim
+
+
+def _linear(mu):
+    return linear_row(1000.0, 1000.0 * 2 / 7, 0.4, mu=mu)
+
+
+@pytest.mark.parametrize("tan_theta,sticks", [(0.25, True), (0.35, False)])
+def test_incline_stick_and_slide(tan_theta, sticks):
+    """Sticks below tan θ = μ; above, slides with a = g (sin θ − μ cos θ) within 1 %."""
+    mu = 0.3
+    theta = math.atan(tan_theta)
+    sim = _incline(theta, mu, _linear)
+    sim.run(until=0.02)
+    x1, v1, t1 = sim.body_pos[0, 0], sim.body_vel[0, 0], sim.time
+    sim.run(until=0.06)
+    v2, t2 = sim.body_vel[0, 0], sim.time
+    if sticks:
+        assert abs(sim.body_pos[0, 0] - x1) < 1e-7      # tangential spring creep only (m)
+        assert abs(v2) < 1e-5
+    else:
+        a = (v2 - v1) / (t2 - t1)
+        assert a == pytest.approx(G * (math.sin(theta) - mu * math.cos(theta)), rel=0.01)
+
+
+@pytest.mark.parametrize("limit", ["adhesive", "coulomb"])
+def test_incline_eepa_friction_limit(limit):
+    """EEPA with constant adhesion f0 on both member contacts: the adhesive limit μ|f_hys − f0| adds
+    μ·2|f0| to the resisting force; the Coulomb limit μ|f_n| does not (1 % on the acceleration)."""
+    mu, f0 = 0.3, -5e-6
+    theta = math.atan(0.6)
+
+    def row(m):
+        return eepa_row(1000.0, 3500.0, f0, 0.0, mu=m, restitution=0.4, friction_limit=limit)
+
+    sim = _incline(theta, mu, row)
+    mass = sim.body_mass[0]
+    sim.run(until=0.02)
+    v1, t1 = sim.body_vel[0, 0], sim.time
+    sim.run(until=0.05)
+    a = (sim.body_vel[0, 0] - v1) / (sim.time - t1)
+    normal = mass * G * math.cos(theta)
+    resist = mu * (normal + 2 * abs(f0)) if limit == "adhesive" else mu * normal
+    assert a == pytest.approx(G * math.sin(theta) - resist / mass, rel=0.01)
+
+
+def test_rolling_friction_stop_time():
+    """Constant directional rolling torque μ_r |f_n| R stops a rolling sphere at t = 1.4 v0 / (μ_r g) (2 %)."""
+    r, v0, mu_r = 0.5e-3, 0.01, 0.05
+    sim = Simulation([-1, -0.01, -0.01], [1, 0.01, 0.01], gravity=(0, 0, -G), skin=1e-4)
+    sim.add_material("p", RHO)
+    sim.add_material("w", 7800.0)
+    row = linear_row(1000.0, 1000.0 * 2 / 7, 0.4, mu=0.5, mu_roll=mu_r)
+    sim.set_contact("p", "p", row)
+    sim.set_contact("p", "w", row)
+    sim.add_wall(Wall("floor", "plane", "w", point=(0, 0, 0), normal=(0, 0, 1)))
+    m = RHO * 4 / 3 * math.pi * r**3
+    sim.add_bodies(sphere_template(r), "p", [[0, 0, r - m * G / 1000.0]], vel=[[v0, 0, 0]],
+                   omega=[[0, v0 / r, 0]])
+    sim.set_time_step(fraction=0.05)
+    expected = 1.4 * v0 / (mu_r * G)
+    t_stop = None
+    while sim.time < 2 * expected:
+        sim.step(20)
+        if sim.body_vel[0, 0] <= 0.01 * v0:
+            t_stop = sim.time
+            break
+    assert t_stop is not None
+    assert t_stop == pytest.approx(0.99 * expected, rel=0.02)
+    sim.run(until=t_stop + 0.2 * expected)
+    assert abs(sim.body_omega[0, 1]) * r < 0.01 * v0       # stopped, not reversed
+
+
+def test_energy_drift_periodic_elastic_gas():
+    """Frictionless elastic spheres in a periodic box: |ΔE|/E < 1e-4 over more than 1 000 collisions."""
+    rng = np.random.default_rng(7)
+    r = 1e-3
+    n_side = 6
+    spacing = 5 * r
+    L = n_side * spacing
+    grid = (np.stack(np.meshgrid(*[np.arange(n_side)] * 3, indexing="ij"), -1).reshape(-1, 3) + 0.5) * spacing
+    sim = Simulation([0, 0, 0], [L, L, L], periodic=(True, True, True), gravity=(0, 0, 0), skin=0.4 * r)
+    sim.add_material("p", RHO)
+    sim.set_contact("p", "p", linear_row(100.0, 0.0, 1.0))
+    vel = rng.normal(0, 0.3, size=(len(grid), 3))
+    sim.add_bodies(sphere_template(r), "p", grid, vel=vel)
+    sim.set_time_step(fraction=0.01)
+    sim.setup()
+    e0 = kinetic_energy(sim) + contact_elastic_energy(sim)
+    collisions = 0
+    worst = 0.0
+    prev = sim.pair_overlap.copy()
+    builds = sim.rebuilds
+    steps = 0
+    while collisions < 1200:
+        sim.step(1)
+        steps += 1
+        if sim.rebuilds == builds:
+            collisions += int(np.count_nonzero((prev <= 0) & (sim.pair_overlap > 0)))
+        builds = sim.rebuilds
+        prev = sim.pair_overlap.copy()
+        if steps % 200 == 0:
+            e = kinetic_energy(sim) + contact_elastic_energy(sim)
+            worst = max(worst, abs(e - e0) / e0)
+        assert steps < 400000
+    e = kinetic_energy(sim) + contact_elastic_energy(sim)
+    worst = max(worst, abs(e - e0) / e0)
+    assert worst < 1e-4
+
+
+def test_free_rotation_of_paired_sphere():
+    """Torque-free symmetric top: L conserved to 1e-8, rotational energy to 1e-8, and the symmetry
+    axis precesses about L at Ω = |L|/I_⊥ (direction within 1e-5 after several turns)."""
+    sim = Simulation([-1] * 3, [1] * 3, gravity=(0, 0, 0), skin=1e-4)
+    sim.add_material("p", RHO)
+    sim.set_contact("p", "p", linear_row(1000.0, 0.0, 0.5))
+    tmpl = paired_sphere_template(D)
+    omega0 = np.array([30.0, 50.0, -20.0])
+    sim.add_bodies(tmpl, "p", [[0, 0, 0]], omega=[omega0])
+    sim.dt = 2e-5
+    sim.setup()
+    L0 = sim.body_angmom[0].copy()
+    ke0 = kinetic_energy(sim)
+    axis0 = quat_rotate(sim.body_quat[0].copy(), np.array([1.0, 0.0, 0.0]))
+    I = sim.body_inertia[0]
+    assert I[1] == pytest.approx(I[2], rel=1e-12) and I[0] < I[1]
+    sim.run(steps=20000)
+    # angular momentum recomputed from the integrated orientation and angular velocity
+    from pardem.particles.quaternion import quat_to_matrix
+    R = quat_to_matrix(sim.body_quat[0].copy())
+    L = R @ (I * (R.T @ sim.body_omega[0]))
+    assert np.linalg.norm(L - L0) / np.linalg.norm(L0) < 1e-8
+    assert kinetic_energy(sim) == pytest.approx(ke0, rel=1e-8)
+    # analytic precession of the symmetry axis about L
+    Lh = L0 / np.linalg.norm(L0)
+    phi = np.linalg.norm(L0) / I[1] * sim.time
+    assert phi > 4 * math.pi
+    a_par = (axis0 @ Lh) * Lh
+    a_perp = axis0 - a_par
+    expected = a_par + math.cos(phi) * a_perp + math.sin(phi) * np.cross(Lh, a_perp)
+    axis = quat_rotate(sim.body_quat[0].copy(), np.array([1.0, 0.0, 0.0]))
+    assert np.linalg.norm(axis - expected) < 1e-5
