@@ -25,9 +25,118 @@ def _cmd_info(args):
     return 0
 
 
+def _args_run(p):
+    p.add_argument("config", help="scene TOML file")
+    p.add_argument("--out", required=True, help="output directory (summary.json, resolved config, ...)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY.PATH=VALUE",
+                   help="override a configuration value (repeatable), e.g. --set contacts.0.k2=5000")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--steps", type=int, help="number of time steps to run")
+    g.add_argument("--until", type=float, help="simulated time to run to (s)")
+    p.add_argument("--overwrite", action="store_true", help="allow writing into a directory holding a run")
+
+
+def _user_error(exc, comm) -> int:
+    if comm.rank == 0:
+        import sys
+        print(f"pardem: error: {exc}", file=sys.stderr, flush=True)
+    return 2
+
+
+def _cmd_run(args):
+    from pardem import config
+    from pardem.comm import get_comm
+    from pardem.engine import SceneError
+    from pardem.scene import run_scene
+
+    comm = get_comm()
+    try:
+        cfg = config.load(args.config, args.overrides)
+        summary = run_scene(cfg, args.out, steps=args.steps, until=args.until, comm=comm,
+                            overwrite=args.overwrite)
+    except (ValueError, SceneError) as exc:   # ConfigError, InsertionError, SceneError: one line, no traceback
+        return _user_error(exc, comm)
+    if comm.rank == 0:
+        print(f"pardem: {summary['status']}: {summary['steps']} steps, t = {summary['simulated_time_s']:.6g} s, "
+              f"wall {summary['wall_time_s']:.1f} s, {summary['rebuilds']} rebuilds; results in {args.out}")
+    return 0 if summary["status"] == "completed" else 1
+
+
+def _args_curve(p):
+    p.add_argument("--model", required=True, choices=["linear", "hertz_mindlin", "eepa"])
+    p.add_argument("params", nargs="*", metavar="KEY=VALUE",
+                   help="model parameters: eepa k1 k2 f0 kadh n [chi] [mu]; linear kn [mu]; "
+                        "hertz_mindlin E_star G_star r_eff [mu]")
+    p.add_argument("--path", required=True, help="comma-separated overlap waypoints (m)")
+    p.add_argument("--points", type=int, default=200, help="samples per path segment")
+    p.add_argument("--out", required=True, help="CSV output: overlap,force,friction_limit,branch")
+    p.add_argument("--plot", help="optional PNG of force against overlap")
+
+
+CURVE_KEYS = {"eepa": ({"k1", "k2"}, {"f0": 0.0, "kadh": 0.0, "n": 1.0, "chi": None, "mu": 0.0,
+                                          "friction_limit": "adhesive"}),
+              "linear": ({"kn"}, {"mu": 0.0}),
+              "hertz_mindlin": ({"E_star", "G_star"}, {"r_eff": 1.0, "mu": 0.0})}
+
+
+def parse_curve_params(model, items):
+    """``key=value`` words of ``pardem curve`` into a dict, refusing unknown or missing keys."""
+    required, optional = CURVE_KEYS[model]
+    values = dict(optional)
+    for item in items:
+        if "=" not in item:
+            raise ValueError(f"{item}: expected key=value")
+        k, v = item.split("=", 1)
+        if k not in required and k not in optional:
+            raise ValueError(f"{k}: unknown parameter for model {model} "
+                             f"(allowed: {', '.join(sorted(required | set(optional)))})")
+        try:
+            values[k] = v if k == "friction_limit" else float(v)
+        except ValueError:
+            raise ValueError(f"{k}={v}: must be a number") from None
+    missing = required - set(values)
+    if missing:
+        raise ValueError(f"{sorted(missing)[0]}: required parameter missing for model {model}")
+    return values
+
+
+def curve_row(model, v):
+    """Validated parameter row for ``pardem curve`` (same rules as scene files)."""
+    from pardem.contact.models import eepa_row, hertz_row, linear_row
+    from pardem.config import validate_contact_values
+    validate_contact_values(model, v, "curve")
+    if model == "eepa":
+        return eepa_row(v["k1"], v["k2"], v["f0"], v["kadh"], v["n"], v["chi"], mu=v["mu"],
+                        friction_limit=v["friction_limit"])
+    if model == "linear":
+        return linear_row(v["kn"], 0.0, 1.0, mu=v["mu"])
+    return hertz_row(v["E_star"], v["G_star"], 1.0, mu=v["mu"])
+
+
+def _cmd_curve(args):
+    from pardem.comm import SerialComm
+    from pardem.contact.curve import drive_contact, overlap_path, plot_curve, write_curve_csv
+
+    try:
+        values = parse_curve_params(args.model, args.params)
+        row = curve_row(args.model, values)
+        waypoints = [float(x) for x in args.path.split(",")]
+        path = overlap_path(waypoints, args.points)
+    except ValueError as exc:
+        return _user_error(exc, SerialComm())
+    curve = drive_contact(row, path, r_eff=values.get("r_eff", 1.0))
+    write_curve_csv(curve, args.out)
+    if args.plot:
+        plot_curve(curve, args.plot, title=f"{args.model}: " + " ".join(args.params))
+    print(f"pardem: wrote {len(path)} samples to {args.out}" + (f" and {args.plot}" if args.plot else ""))
+    return 0
+
+
 # name -> (handler, one-line help, add_arguments or None)
 COMMANDS = {
     "info": (_cmd_info, "print versions, MPI library, parallel HDF5 status, ranks", _args_info),
+    "run": (_cmd_run, "run a scene TOML file", _args_run),
+    "curve": (_cmd_curve, "drive one contact through an overlap history (calibration)", _args_curve),
 }
 
 

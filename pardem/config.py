@@ -130,6 +130,33 @@ def _positive(value, path, allow_zero=False):
         raise ConfigError(f"{path}: must be {'>= 0' if allow_zero else '> 0'}, got {value}")
 
 
+def validate_contact_values(model: str, cc: dict, path: str) -> None:
+    """Range rules of contact parameters (SPEC §2), shared by scene files and ``pardem curve``."""
+    for key in ("mu", "mu_roll"):
+        if cc.get(key, 0.0) < 0:
+            raise ConfigError(f"{path}.{key}: must be >= 0, got {cc[key]}")
+    if model == "linear":
+        _positive(cc["kn"], f"{path}.kn")
+        _positive(cc.get("kt"), f"{path}.kt", allow_zero=True)
+        _positive(cc.get("kt_ratio"), f"{path}.kt_ratio", allow_zero=True)
+    elif model == "eepa":
+        _positive(cc["k1"], f"{path}.k1")
+        _positive(cc["k2"], f"{path}.k2")
+        if cc["k2"] < cc["k1"]:
+            raise ConfigError(f"{path}.k2: must be >= k1 (k2 = {cc['k2']} < k1 = {cc['k1']})")
+        if cc["f0"] > 0:
+            raise ConfigError(f"{path}.f0: constant adhesion must be <= 0 (attractive), got {cc['f0']}")
+        _positive(cc["kadh"], f"{path}.kadh", allow_zero=True)
+        _positive(cc["n"], f"{path}.n")
+        _positive(cc.get("chi"), f"{path}.chi")
+        _positive(cc.get("kt_ratio"), f"{path}.kt_ratio", allow_zero=True)
+        if cc["friction_limit"] not in ("adhesive", "coulomb"):
+            raise ConfigError(f"{path}.friction_limit: must be 'adhesive' or 'coulomb', got {cc['friction_limit']!r}")
+    else:
+        _positive(cc.get("E_star"), f"{path}.E_star")
+        _positive(cc.get("G_star"), f"{path}.G_star")
+
+
 def validate(raw: dict) -> dict:
     """Validate a parsed TOML scene; return the resolved configuration (defaults filled in)."""
     for key in raw:
@@ -176,27 +203,7 @@ def validate(raw: dict) -> dict:
         e = cc["restitution"]
         if not 0 < e <= 1:
             raise ConfigError(f"{path}.restitution: must lie in (0, 1], got {e}")
-        if cc["mu"] < 0:
-            raise ConfigError(f"{path}.mu: must be >= 0, got {cc['mu']}")
-        if cc["mu_roll"] < 0:
-            raise ConfigError(f"{path}.mu_roll: must be >= 0, got {cc['mu_roll']}")
-        if model == "linear":
-            _positive(cc["kn"], f"{path}.kn")
-            _positive(cc.get("kt"), f"{path}.kt", allow_zero=True)
-            _positive(cc["kt_ratio"], f"{path}.kt_ratio", allow_zero=True)
-        if model == "eepa":
-            _positive(cc["k1"], f"{path}.k1")
-            _positive(cc["k2"], f"{path}.k2")
-            if cc["k2"] < cc["k1"]:
-                raise ConfigError(f"{path}.k2: must be >= k1 (k2 = {cc['k2']} < k1 = {cc['k1']})")
-            if cc["f0"] > 0:
-                raise ConfigError(f"{path}.f0: constant adhesion must be <= 0 (attractive), got {cc['f0']}")
-            _positive(cc["kadh"], f"{path}.kadh", allow_zero=True)
-            _positive(cc["n"], f"{path}.n")
-            _positive(cc.get("chi"), f"{path}.chi")
-            _positive(cc["kt_ratio"], f"{path}.kt_ratio", allow_zero=True)
-            if cc["friction_limit"] not in ("adhesive", "coulomb"):
-                raise ConfigError(f"{path}.friction_limit: must be 'adhesive' or 'coulomb', got {cc['friction_limit']!r}")
+        validate_contact_values(model, cc, path)
         if model == "hertz_mindlin":
             for mname in cc["materials"]:
                 mt = cfg["materials"][mname]
