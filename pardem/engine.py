@@ -14,8 +14,13 @@ pipeline of ARCHITECTURE.md:
 
 Kernels (pardem.contact, pardem.integrate, pardem.neighbor) are pure Numba
 functions over these arrays; this module holds the Python-side bookkeeping.
-Bodies are kept in global-id order; element (member sphere) global ids are
-``body_gid * MAX_MEMBERS + member``.
+
+Row layout: owned bodies first (rows ``[0, n_bodies)``, kept in global-id
+order), then ghost bodies (copies of bodies owned by other ranks, rows
+``[n_bodies, n_bodies + n_ghosts)``). Elements (member spheres) are grouped by
+body in the same order; element global ids are ``body_gid * MAX_MEMBERS +
+member``. The domain object (:mod:`pardem.decomposition`) moves rows between
+ranks; on one rank it does nothing.
 """
 from __future__ import annotations
 
@@ -29,13 +34,18 @@ from pardem.contact.forces import (N_STATS, STAT_CONTACTS, STAT_MAX_OVERLAP_RATI
                                    empty_history, pair_forces, wall_forces)
 from pardem.contact.models import (EEPA, HERTZ, LINEAR, P_K1, P_K2, P_KT, P_MODEL, P_MU,
                                    N_PARAMS)
+from pardem.decomposition.serial import SerialDomain
+from pardem.exact_sum import EXPANSION_SIZE
 from pardem.integrate.verlet import angular_velocity, drift, kick, place_elements
-from pardem.neighbor.verlet import VerletList
+from pardem.neighbor.verlet import VerletList, max_displacement_sq, remap_history
 from pardem.particles.shapes import ClumpTemplate
 from pardem.walls.geometry import WALL_GEOM_SIZE
 from pardem.walls.walls import Wall
 
 MAX_MEMBERS = 16
+BODY_FIELDS = ("gid", "template", "material", "n_elem", "pos", "vel", "angmom", "omega", "quat", "force", "torque",
+               "mass", "inv_mass", "inertia", "inertia_scalar", "isotropic", "volume")
+ELEM_FIELDS = ("gid", "offset", "radius", "material", "pos")
 
 
 class InstabilityError(RuntimeError):
@@ -68,7 +78,7 @@ class Simulation:
     """
 
     def __init__(self, box_lo, box_hi, periodic=(False, False, False), gravity=(0.0, 0.0, -9.81),
-                 skin=None, max_overlap_fraction=0.5, seed=0, energy_blowup_factor=1e6):
+                 skin=None, max_overlap_fraction=0.5, seed=0, energy_blowup_factor=1e6, domain=None):
         self.box_lo = np.asarray(box_lo, dtype=float)
         self.box_hi = np.asarray(box_hi, dtype=float)
         if np.any(self.box_hi <= self.box_lo):
@@ -89,11 +99,14 @@ class Simulation:
         self.rebuilds = 0
         self.wall_time_s = 0.0
         self._ready = False
+        self.domain = domain if domain is not None else SerialDomain()
         n0 = 0
-        self.n_bodies = 0
+        self.n_bodies = 0          # owned bodies (ghost rows follow)
+        self.n_elem_owned = 0
         self.body_gid = np.zeros(n0, np.int64)
         self.body_template = np.zeros(n0, np.int32)
         self.body_material = np.zeros(n0, np.int32)
+        self.body_n_elem = np.zeros(n0, np.int64)
         self.body_pos = np.zeros((n0, 3))
         self.body_vel = np.zeros((n0, 3))
         self.body_angmom = np.zeros((n0, 3))
@@ -121,6 +134,8 @@ class Simulation:
         self.wall_contacts = np.zeros(0, np.int64)
         self._stats = np.zeros(N_STATS)
         self._lb = np.zeros(3)
+        self._ref_pos = None
+        self._check = np.zeros(2)
 
     # ------------------------------------------------------------------ scene
     def add_material(self, name, density, youngs_modulus=math.nan, poisson_ratio=0.25) -> int:
@@ -146,9 +161,10 @@ class Simulation:
 
     def add_bodies(self, template: ClumpTemplate, material: str, com, quat=None, vel=None,
                    omega=None, scales=None) -> np.ndarray:
-        """Append bodies of ``template`` (scaled per body by ``scales``) at centres ``com`` (m).
+        """Add bodies of ``template`` (scaled per body by ``scales``) at centres ``com`` (m).
 
-        Returns their global ids (consecutive, increasing)."""
+        Every rank calls this with the same arguments; each keeps the bodies it
+        owns. Returns the global ids given to all of them (consecutive, increasing)."""
         com = np.atleast_2d(np.asarray(com, dtype=float))
         n = com.shape[0]
         if material not in self.materials:
@@ -160,75 +176,151 @@ class Simulation:
         vel = np.zeros((n, 3)) if vel is None else np.broadcast_to(np.asarray(vel, float), (n, 3))
         omega = np.zeros((n, 3)) if omega is None else np.broadcast_to(np.asarray(omega, float), (n, 3))
         scales = np.ones(n) if scales is None else np.asarray(scales, float).reshape(n)
+        tid = self.register_template(template)
+        gids = np.arange(self.next_gid, self.next_gid + n, dtype=np.int64)
+        self.next_gid += n
+        keep = self.domain.owns(self.wrapped(com)) if hasattr(self.domain, "cuts") else np.ones(n, bool)
+        com, quat, vel, omega, scales, gids_kept = com[keep], quat[keep], vel[keep], omega[keep], scales[keep], gids[keep]
+        n = com.shape[0]
+        mass = template.volume * scales**3 * mat.density
+        inertia = template.inertia_unit_density[None, :] * scales[:, None] ** 5 * mat.density
+        quat = quat / np.linalg.norm(quat, axis=1)[:, None]
+        from pardem.particles.quaternion import quats_to_matrices
+        rot = quats_to_matrices(quat) if n else np.zeros((0, 3, 3))
+        # L = R I R^T omega
+        ang = np.einsum("nij,nj->ni", rot, inertia * np.einsum("nji,nj->ni", rot, omega)) if n else np.zeros((0, 3))
+        k = template.n_spheres
+        rows = {
+            "gid": gids_kept, "template": np.full(n, tid), "material": np.full(n, mat.index),
+            "n_elem": np.full(n, k), "pos": com, "vel": vel, "angmom": ang, "omega": omega, "quat": quat,
+            "force": np.zeros((n, 3)), "torque": np.zeros((n, 3)), "mass": mass, "inv_mass": 1.0 / mass,
+            "inertia": inertia, "inertia_scalar": inertia.min(axis=1) if n else np.zeros(0),
+            "isotropic": np.full(n, k == 1), "volume": template.volume * scales**3,
+        }
+        elems = {
+            "gid": (gids_kept[:, None] * MAX_MEMBERS + np.arange(k)[None, :]).ravel(),
+            "offset": (template.offsets[None, :, :] * scales[:, None, None]).reshape(-1, 3),
+            "radius": (template.radii[None, :] * scales[:, None]).ravel(),
+            "material": np.full(n * k, mat.index), "pos": np.zeros((n * k, 3)),
+        }
+        self._drop_ghosts()
+        wall_rows = None
+        if self.wall_history is not None:
+            wall_rows = np.zeros((n * k,) + self.wall_history.shape[1:])
+        self._append_owned(rows, elems, wall_rows)
+        self._needs_rebuild = True
+        self._forces_valid = False
+        return gids
+
+    def register_template(self, template: ClumpTemplate) -> int:
+        """Index of a template in this scene (registering it first); sizes the ghost layer."""
         tid = next((k for k, t in enumerate(self.templates) if t is template), None)
         if tid is None:
             self.templates.append(template)
             tid = len(self.templates) - 1
-        gids = np.arange(self.next_gid, self.next_gid + n, dtype=np.int64)
-        self.next_gid += n
-        mass = template.volume * scales**3 * mat.density
-        inertia = template.inertia_unit_density[None, :] * scales[:, None] ** 5 * mat.density
-        isotropic = template.n_spheres == 1
-        b0 = self.n_bodies
+        return tid
 
-        def cat(a, b):
-            return np.concatenate([a, np.asarray(b, dtype=a.dtype)])
+    def wrapped(self, x: np.ndarray) -> np.ndarray:
+        """Positions wrapped into the box on periodic axes (m)."""
+        x = np.array(x, dtype=float, copy=True)
+        for ax in np.nonzero(self.periodic)[0]:
+            length = self.box_hi[ax] - self.box_lo[ax]
+            x[:, ax] = self.box_lo[ax] + np.mod(x[:, ax] - self.box_lo[ax], length)
+        return x
 
-        self.body_gid = cat(self.body_gid, gids)
-        self.body_template = cat(self.body_template, np.full(n, tid))
-        self.body_material = cat(self.body_material, np.full(n, mat.index))
-        self.body_pos = cat(self.body_pos, com)
-        self.body_vel = cat(self.body_vel, vel)
-        self.body_quat = cat(self.body_quat, quat / np.linalg.norm(quat, axis=1)[:, None])
-        self.body_force = cat(self.body_force, np.zeros((n, 3)))
-        self.body_torque = cat(self.body_torque, np.zeros((n, 3)))
-        self.body_mass = cat(self.body_mass, mass)
-        self.body_inv_mass = cat(self.body_inv_mass, 1.0 / mass)
-        self.body_inertia = cat(self.body_inertia, inertia)
-        self.body_inertia_scalar = cat(self.body_inertia_scalar, inertia.min(axis=1))
-        self.body_isotropic = cat(self.body_isotropic, np.full(n, isotropic))
-        self.body_volume = cat(self.body_volume, template.volume * scales**3)
-        # angular momentum from omega: L = R I R^T omega
-        ang = np.zeros((n, 3))
-        from pardem.particles.quaternion import quats_to_matrices
-        rot = quats_to_matrices(self.body_quat[b0:])
-        for k in range(n):
-            ang[k] = rot[k] @ (inertia[k] * (rot[k].T @ omega[k]))
-        self.body_angmom = cat(self.body_angmom, ang)
-        self.body_omega = cat(self.body_omega, omega)
-        k = template.n_spheres
-        self.elem_body = cat(self.elem_body, np.repeat(np.arange(b0, b0 + n), k))
-        self.elem_gid = cat(self.elem_gid, (gids[:, None] * MAX_MEMBERS + np.arange(k)[None, :]).ravel())
-        self.elem_offset = cat(self.elem_offset, (template.offsets[None, :, :] * scales[:, None, None]).reshape(-1, 3))
-        self.elem_radius = cat(self.elem_radius, (template.radii[None, :] * scales[:, None]).ravel())
-        self.elem_material = cat(self.elem_material, np.full(n * k, mat.index))
-        self.elem_pos = cat(self.elem_pos, np.zeros((n * k, 3)))
-        self.n_bodies += n
-        if self.wall_history is not None and self.wall_history.shape[2] > 0:
-            extra = np.zeros((n * k,) + self.wall_history.shape[1:])
-            self.wall_history = np.concatenate([self.wall_history, extra])
+    # ------------------------------------------------------- row storage
+    def _drop_ghosts(self):
+        """Truncate the arrays to the owned rows."""
+        n, m = self.n_bodies, self.n_elem_owned
+        if self.body_gid.shape[0] == n and self.elem_gid.shape[0] == m:
+            return
+        for f in BODY_FIELDS:
+            setattr(self, "body_" + f, getattr(self, "body_" + f)[:n].copy())
+        for f in ELEM_FIELDS:
+            setattr(self, "elem_" + f, getattr(self, "elem_" + f)[:m].copy())
+        self.elem_body = self.elem_body[:m].copy()
+
+    def pack_bodies(self, index: np.ndarray, with_history=True) -> dict:
+        """Rows of the given owned bodies and their elements (and wall history) as arrays."""
+        index = np.asarray(index, dtype=np.int64)
+        emask = np.zeros(self.n_elem_owned, bool)
+        sel = np.zeros(self.n_bodies, bool)
+        sel[index] = True
+        emask[:] = sel[self.elem_body[:self.n_elem_owned]]
+        out = {"body_" + f: getattr(self, "body_" + f)[index] for f in BODY_FIELDS}
+        for f in ELEM_FIELDS:
+            out["elem_" + f] = getattr(self, "elem_" + f)[: self.n_elem_owned][emask]
+        if with_history and self.wall_history is not None:
+            out["wall_history"] = self.wall_history[emask]
+        return out
+
+    def _append_owned(self, rows: dict, elems: dict, wall_rows):
+        """Append owned bodies (rows keyed by BODY_FIELDS, elements by ELEM_FIELDS); ghosts must be dropped."""
+        for f in BODY_FIELDS:
+            old = getattr(self, "body_" + f)
+            setattr(self, "body_" + f, np.concatenate([old, np.asarray(rows[f], dtype=old.dtype)]))
+        for f in ELEM_FIELDS:
+            old = getattr(self, "elem_" + f)
+            setattr(self, "elem_" + f, np.concatenate([old, np.asarray(elems[f], dtype=old.dtype)]))
+        if self.wall_history is not None and wall_rows is not None:
+            self.wall_history = np.concatenate([self.wall_history, wall_rows])
+        self.n_bodies = self.body_gid.shape[0]
+        self.n_elem_owned = self.elem_gid.shape[0]
+        self.elem_body = np.repeat(np.arange(self.n_bodies, dtype=np.int64), self.body_n_elem)
         place_elements(self.body_pos, self.body_quat, self.elem_body, self.elem_offset, self.elem_pos)
-        self._needs_rebuild = True
-        self._ready = self._ready and True
-        self._forces_valid = False
-        return gids
 
-    def remove_bodies(self, mask: np.ndarray):
-        """Remove the bodies where ``mask`` is True (e.g. discharged through an orifice)."""
-        keep = ~np.asarray(mask, dtype=bool)
+    def append_packed(self, packed: dict):
+        """Append bodies produced by :meth:`pack_bodies` on another rank (migration)."""
+        rows = {f: packed["body_" + f] for f in BODY_FIELDS}
+        elems = {f: packed["elem_" + f] for f in ELEM_FIELDS}
+        self._append_owned(rows, elems, packed.get("wall_history"))
+
+    def append_ghosts(self, packed: dict):
+        """Append ghost rows (after all owned rows) from packed remote bodies."""
+        for f in BODY_FIELDS:
+            old = getattr(self, "body_" + f)
+            setattr(self, "body_" + f, np.concatenate([old, np.asarray(packed["body_" + f], dtype=old.dtype)]))
+        for f in ELEM_FIELDS:
+            old = getattr(self, "elem_" + f)
+            setattr(self, "elem_" + f, np.concatenate([old, np.asarray(packed["elem_" + f], dtype=old.dtype)]))
+        self.elem_body = np.repeat(np.arange(self.body_gid.shape[0], dtype=np.int64), self.body_n_elem)
+
+    def keep_owned(self, keep: np.ndarray):
+        """Keep only the owned bodies where ``keep`` is True (ghosts must be dropped)."""
+        keep = np.asarray(keep, dtype=bool)
         if keep.all():
             return
-        keep_e = keep[self.elem_body]
-        new_index = np.cumsum(keep) - 1
-        for name in ("gid", "template", "material", "pos", "vel", "angmom", "omega", "quat", "force", "torque",
-                     "mass", "inv_mass", "inertia", "inertia_scalar", "isotropic", "volume"):
-            setattr(self, "body_" + name, getattr(self, "body_" + name)[keep])
-        self.elem_body = new_index[self.elem_body[keep_e]]
-        for name in ("gid", "offset", "radius", "material", "pos"):
-            setattr(self, "elem_" + name, getattr(self, "elem_" + name)[keep_e])
+        keep_e = keep[self.elem_body[: self.n_elem_owned]]
+        for f in BODY_FIELDS:
+            setattr(self, "body_" + f, getattr(self, "body_" + f)[keep])
+        for f in ELEM_FIELDS:
+            setattr(self, "elem_" + f, getattr(self, "elem_" + f)[keep_e])
         if self.wall_history is not None:
             self.wall_history = self.wall_history[keep_e]
-        self.n_bodies = int(keep.sum())
+        self.n_bodies = self.body_gid.shape[0]
+        self.n_elem_owned = self.elem_gid.shape[0]
+        self.elem_body = np.repeat(np.arange(self.n_bodies, dtype=np.int64), self.body_n_elem)
+
+    def sort_owned(self):
+        """Order owned bodies (and their elements) by global id."""
+        order = np.argsort(self.body_gid, kind="stable")
+        if (order == np.arange(self.n_bodies)).all():
+            return
+        starts = np.concatenate([[0], np.cumsum(self.body_n_elem)[:-1]])
+        eorder = np.concatenate([np.arange(starts[b], starts[b] + self.body_n_elem[b]) for b in order]) \
+            if self.n_bodies else np.zeros(0, np.int64)
+        for f in BODY_FIELDS:
+            setattr(self, "body_" + f, getattr(self, "body_" + f)[order])
+        for f in ELEM_FIELDS:
+            setattr(self, "elem_" + f, getattr(self, "elem_" + f)[eorder])
+        if self.wall_history is not None:
+            self.wall_history = self.wall_history[eorder]
+        self.elem_body = np.repeat(np.arange(self.n_bodies, dtype=np.int64), self.body_n_elem)
+
+    def remove_bodies(self, mask: np.ndarray):
+        """Remove the owned bodies where ``mask`` is True (e.g. discharged through an orifice)."""
+        self._drop_ghosts()
+        self.keep_owned(~np.asarray(mask, dtype=bool))
         self._needs_rebuild = True
 
     def add_wall(self, wall: Wall) -> int:
@@ -248,7 +340,7 @@ class Simulation:
     # -------------------------------------------------------------- set-up
     def _contact_table(self):
         nm = len(self.materials)
-        used_mats = set(np.unique(self.body_material).tolist())
+        used_mats = self._body_materials()
         wall_mats = {self.materials[w.material].index for w in self.walls}
         rows = []
         table = np.full((nm, nm), -1, dtype=np.int64)
@@ -267,7 +359,7 @@ class Simulation:
 
     def _used_rows(self, pp: bool):
         """Parameter rows of the material pairs actually present (particle–particle or –wall)."""
-        used = set(np.unique(self.body_material).tolist())
+        used = self._body_materials()
         if pp:
             pairs = {(a, b) for a in used for b in used}
         else:
@@ -281,9 +373,11 @@ class Simulation:
     def critical_time_step(self) -> float:
         """T_c (s) of SPEC §3: √(m_min/k_max) for spring models; Rayleigh time for Hertz."""
         self._prepare_tables()
-        if self.n_bodies == 0:
+        n = self.n_bodies
+        m_min = self.domain.min(float(self.body_mass[:n].min()) if n else math.inf)
+        if not math.isfinite(m_min):
             raise SceneError("critical time step needs at least one body")
-        m_min = float(self.body_mass.min())
+        r_min = self.domain.min(float(self.elem_radius[: self.n_elem_owned].min()) if n else math.inf)
         rows = self._used_rows(True) + self._used_rows(False)
         k_max = 0.0
         t_c = math.inf
@@ -293,10 +387,9 @@ class Simulation:
                 k_max = max(k_max, r[P_K1], r[P_K2] if model == EEPA else 0.0, r[P_KT])
             elif model == HERTZ:
                 for mat in self.materials.values():
-                    if mat.index in set(np.unique(self.body_material).tolist()) and not math.isnan(mat.youngs_modulus):
+                    if mat.index in self._body_materials() and not math.isnan(mat.youngs_modulus):
                         nu = mat.poisson_ratio
                         g = mat.youngs_modulus / (2 * (1 + nu))
-                        r_min = float(self.elem_radius.min())
                         t_c = min(t_c, math.pi * r_min * math.sqrt(mat.density / g) / (0.1631 * nu + 0.8766))
         if k_max > 0:
             t_c = min(t_c, math.sqrt(m_min / k_max))
@@ -315,6 +408,13 @@ class Simulation:
         self.dt_fraction = self.dt / t_c
         return self.dt, self.dt_fraction
 
+    def _body_materials(self) -> set:
+        """Materials of bodies present anywhere (all ranks) or registered for insertion."""
+        mats = set(np.unique(self.body_material[: self.n_bodies]).tolist()) | set(self.extra_materials)
+        return set().union(*self.domain.allgather(mats))
+
+    extra_materials: tuple = ()
+
     def _prepare_tables(self):
         if self._ready:
             return
@@ -330,78 +430,136 @@ class Simulation:
         self.wall_active = np.array([wl.active for wl in self.walls], dtype=np.bool_)
         self.wall_material = np.array([self.materials[wl.material].index for wl in self.walls], dtype=np.int64)
         self.wall_force = np.zeros((w, 3))
+        self.wall_partials = np.zeros((w * 3, EXPANSION_SIZE))
+        self.wall_partial_count = np.zeros(w * 3, np.int64)
         self.wall_contacts = np.zeros(w, np.int64)
         self.uses_pair_history = self._needs_history(self._used_rows(True))
         self.uses_wall_history = self._needs_history(self._used_rows(False))
-        m = self.elem_pos.shape[0]
+        m = self.n_elem_owned
         cols = 4 if self.uses_wall_history else 0
         if self.wall_history is None or self.wall_history.shape[1:] != (w, cols):
             self.wall_history = np.zeros((m, w, cols))
         if self.pair_history is None:
             self.pair_history = empty_history(0, self.uses_pair_history)
+        r_max = self.max_element_radius()
         if self.skin is None:
-            self.skin = 0.1 * 2.0 * float(self.elem_radius.max()) if self.elem_radius.size else 0.0
+            self.skin = 0.1 * 2.0 * r_max
         if self.verlet is None:
             self.verlet = VerletList(self.skin)
         self._ready = True
         self._needs_rebuild = True
         self._forces_valid = False
 
+    def max_element_radius(self) -> float:
+        """Largest member-sphere radius present or registered (m), over all ranks."""
+        local = float(self.elem_radius[: self.n_elem_owned].max()) if self.n_elem_owned else 0.0
+        local = max([local] + [float(t.radii.max()) * self.max_template_scale for t in self.templates])
+        return self.domain.max(local)
+
+    max_template_scale = 1.0
+
+    def ghost_layer(self) -> float:
+        """Width of the ghost layer (m): two sphere radii, the skin and the largest member offset."""
+        off = max([0.0] + [float(np.linalg.norm(t.offsets, axis=1).max()) * self.max_template_scale
+                           for t in self.templates])
+        return 2.0 * self.max_element_radius() + self.skin + off
+
     # ------------------------------------------------------------ pipeline
     def _rebuild(self):
-        box_len = self.box_hi - self.box_lo
+        """Wrap, migrate, rebalance, rebuild ghosts and the pair list, remap history (SPEC step 2)."""
+        self._drop_ghosts()
         if self.periodic.any():
-            for ax in np.nonzero(self.periodic)[0]:
-                self.body_pos[:, ax] = self.box_lo[ax] + np.mod(self.body_pos[:, ax] - self.box_lo[ax], box_len[ax])
-            place_elements(self.body_pos, self.body_quat, self.elem_body, self.elem_offset, self.elem_pos)
-        old_i, old_j = self.verlet.key_i, self.verlet.key_j
-        old_hist = self.pair_history
-        self.verlet.build(self.elem_pos, self.elem_radius, self.elem_body, self.elem_gid,
-                          self.box_lo, self.box_hi, self.periodic)
-        n = self.verlet.n
+            self.body_pos[: self.n_bodies] = self.wrapped(self.body_pos[: self.n_bodies])
+        self.domain.before_rebuild(self)
+        key_i, key_j, hist = self.domain.migrate(self, self.verlet.key_i, self.verlet.key_j, self.pair_history)
+        self.sort_owned()
+        self.domain.build_ghosts(self)
+        place_elements(self.body_pos, self.body_quat, self.elem_body, self.elem_offset, self.elem_pos)
+        v = self.verlet
+        v.build(self.elem_pos, self.elem_radius, self.elem_body, self.elem_gid,
+                self.box_lo, self.box_hi, self.periodic)
+        m = self.n_elem_owned
+        if self.elem_gid.shape[0] > m:          # drop ghost–ghost pairs: nobody here needs them
+            keep = (v.pair_i < m) | (v.pair_j < m)
+            if not keep.all():
+                v.pair_i = v.pair_i[keep]
+                v.pair_j = v.pair_j[keep]
+                v.pair_shift = v.pair_shift[keep]
+                v.key_i = v.key_i[keep]
+                v.key_j = v.key_j[keep]
+                v.n = int(keep.sum())
+        n = v.n
         new_hist = empty_history(n, self.uses_pair_history)
-        if new_hist.shape[1] > 0 and old_hist.shape[0] > 0 and old_hist.shape[1] == new_hist.shape[1]:
-            from pardem.neighbor.verlet import remap_history
-            remap_history(old_i, old_j, old_hist, self.verlet.key_i, self.verlet.key_j, new_hist)
+        if new_hist.shape[1] > 0 and hist.shape[0] > 0 and hist.shape[1] == new_hist.shape[1]:
+            remap_history(key_i, key_j, hist, v.key_i, v.key_j, new_hist)
         self.pair_history = new_hist
         self.pair_overlap = np.zeros(n)
         self.pair_fn = np.zeros(n)
+        self._ref_pos = self.elem_pos[:m].copy()
         self.rebuilds += 1
         self._needs_rebuild = False
 
     def _compute_forces(self):
-        if self._needs_rebuild or self.verlet.needs_rebuild(self.elem_pos):
-            self._rebuild()
+        nb = self.n_bodies
         self.body_force[:] = 0.0
         self.body_torque[:] = 0.0
-        self.wall_force[:] = 0.0
-        self.wall_contacts[:] = 0
         self._stats[:] = 0.0
-        add_gravity(self.body_force, self.body_mass, self.gravity[0], self.gravity[1], self.gravity[2])
+        add_gravity(self.body_force[:nb], self.body_mass[:nb], self.gravity[0], self.gravity[1], self.gravity[2])
         v = self.verlet
-        pair_forces(v.pair_i, v.pair_j, v.pair_shift, v.n, self.box_hi - self.box_lo,
+        pair_forces(v.pair_i, v.pair_j, v.pair_shift, v.n, self.box_hi - self.box_lo, self.n_elem_owned,
                     self.elem_pos, self.elem_radius, self.elem_body, self.elem_material,
                     self.body_pos, self.body_vel, self.body_omega, self.body_mass, self.body_inertia_scalar,
                     self.mat_row, self.params, self.pair_history, self.dt,
                     self.body_force, self.body_torque, self.pair_overlap, self.pair_fn, self._stats)
         if len(self.walls):
-            wall_forces(self.elem_pos, self.elem_radius, self.elem_body, self.elem_material,
+            self.wall_partial_count[:] = 0
+            self.wall_contacts[:] = 0
+            wall_forces(self.n_elem_owned, self.elem_pos, self.elem_radius, self.elem_body, self.elem_material,
                         self.body_pos, self.body_vel, self.body_omega, self.body_mass, self.body_inertia_scalar,
                         self.wall_type, self.wall_geom, self.wall_shift, self.wall_vel, self.wall_active,
                         self.wall_material, self.mat_row, self.params, self.wall_history, self.dt,
-                        self.body_force, self.body_torque, self.wall_force, self.wall_contacts, self._stats)
+                        self.body_force, self.body_torque, self.wall_partials, self.wall_partial_count,
+                        self.wall_contacts, self._stats)
+            expansions = [self.wall_partials[k, : self.wall_partial_count[k]] for k in range(self.wall_partials.shape[0])]
+            self.wall_force[:] = self.domain.exact_sums(expansions).reshape(-1, 3)
         self._forces_valid = True
+
+    def _update_ghosts_or_rebuild(self):
+        """Rebuild when any owned sphere moved more than half the skin (one reduction), else refresh ghosts.
+
+        The same reduction carries the previous step's largest overlap ratio so
+        every rank stops together when the run becomes unstable."""
+        m = self.n_elem_owned
+        place_elements(self.body_pos, self.body_quat, self.elem_body[:m], self.elem_offset[:m], self.elem_pos[:m])
+        if self._ref_pos is None or self._ref_pos.shape[0] != m:
+            disp2 = math.inf
+        else:
+            disp2 = max_displacement_sq(self.elem_pos[:m], self._ref_pos) if m else 0.0
+        self._check[0] = disp2
+        self._check[1] = self._stats[STAT_MAX_OVERLAP_RATIO]
+        worst = self.domain.max(self._check)
+        if worst[1] > self.max_overlap_fraction:
+            self._raise_overlap(worst[1])
+        if not math.isfinite(worst[0]):
+            self.check_finite(collective=True)
+        if self._needs_rebuild or worst[0] > (0.5 * self.skin) ** 2:
+            self._rebuild()
+        else:
+            self.domain.refresh_ghosts(self)
+            place_elements(self.body_pos, self.body_quat, self.elem_body, self.elem_offset, self.elem_pos)
 
     def setup(self):
         """Validate the scene and compute the initial forces (called by :meth:`run`)."""
         self._prepare_tables()
         if self.dt is None:
             self.set_time_step(fraction=0.1)
+        if not hasattr(self.domain, "cuts"):
+            self.domain.configure(self, self.ghost_layer())
         self.wall_active = np.array([wl.active for wl in self.walls], dtype=np.bool_)
         if not self._forces_valid:
-            place_elements(self.body_pos, self.body_quat, self.elem_body, self.elem_offset, self.elem_pos)
             angular_velocity(self.body_quat, self.body_angmom, self.body_inertia, self.body_isotropic,
                              self.body_omega, self.n_bodies)
+            self._update_ghosts_or_rebuild()
             self._compute_forces()
 
     def step(self, n_steps: int = 1):
@@ -409,9 +567,9 @@ class Simulation:
         self.setup()
         dt = self.dt
         h = 0.5 * dt
-        nb = self.n_bodies
         t0 = time.perf_counter()
         for _ in range(n_steps):
+            nb = self.n_bodies
             kick(self.body_vel, self.body_angmom, self.body_force, self.body_torque, self.body_inv_mass, h, nb)
             drift(self.body_pos, self.body_vel, self.body_quat, self.body_angmom, self.body_inertia,
                   self.body_isotropic, dt, nb, self._lb)
@@ -421,17 +579,14 @@ class Simulation:
                 v = wall.motion.velocity(self.time, dt, self.wall_shift[k], self.wall_force[k])
                 self.wall_vel[k] = v
                 self.wall_shift[k] += v * dt
-            place_elements(self.body_pos, self.body_quat, self.elem_body, self.elem_offset, self.elem_pos)
+            self._update_ghosts_or_rebuild()
+            nb = self.n_bodies
             self._compute_forces()
             kick(self.body_vel, self.body_angmom, self.body_force, self.body_torque, self.body_inv_mass, h, nb)
             self.time += dt
             self.step_count += 1
-            if self._stats[STAT_MAX_OVERLAP_RATIO] > self.max_overlap_fraction:
-                self._raise_overlap()
-            if self.step_count % 100 == 0:
-                self.check_finite()
         angular_velocity(self.body_quat, self.body_angmom, self.body_inertia, self.body_isotropic,
-                         self.body_omega, nb)
+                         self.body_omega, self.n_bodies)
         self.wall_time_s += time.perf_counter() - t0
 
     def run(self, steps=None, until=None, callback=None, callback_interval=1000):
@@ -464,45 +619,52 @@ class Simulation:
         self.periodic[axis] = bool(periodic)
         self._needs_rebuild = True
 
-    def check_finite(self):
-        bad = ~np.isfinite(self.body_pos).all(axis=1) | ~np.isfinite(self.body_vel).all(axis=1)
-        if bad.any():
-            b = int(np.argmax(bad))
-            raise InstabilityError(f"unstable at step {self.step_count}: body {self.body_gid[b]} has a "
+    def check_finite(self, collective=False):
+        n = self.n_bodies
+        bad = ~np.isfinite(self.body_pos[:n]).all(axis=1) | ~np.isfinite(self.body_vel[:n]).all(axis=1)
+        culprit = int(self.body_gid[int(np.argmax(bad))]) if bad.any() else -1
+        if collective:
+            culprit = max(self.domain.allgather(culprit))
+        if culprit >= 0:
+            raise InstabilityError(f"unstable at step {self.step_count}: body {culprit} has a "
                                    f"non-finite position or velocity (NaN); reduce the time step "
                                    f"(now {self.dt_fraction:.3g} T_c)")
 
-    def _raise_overlap(self):
-        ratio = self.pair_overlap / np.minimum(self.elem_radius[self.verlet.pair_i],
-                                               self.elem_radius[self.verlet.pair_j]) if self.verlet.n else np.zeros(1)
-        if ratio.size and ratio.max() > self.max_overlap_fraction:
-            k = int(np.argmax(ratio))
-            b = self.body_gid[self.elem_body[self.verlet.pair_i[k]]]
-            o = self.body_gid[self.elem_body[self.verlet.pair_j[k]]]
-            what = f"bodies {b} and {o} overlap by {ratio[k]:.3g} of the radius"
-        else:
-            what = f"a body overlaps a wall by {self._stats[STAT_MAX_OVERLAP_RATIO]:.3g} of its radius"
+    def _raise_overlap(self, worst_ratio):
+        """Raise on every rank with the offending pair named (collective)."""
+        what = ""
+        v = self.verlet
+        if v is not None and v.n and self.pair_overlap.size == v.n:
+            ratio = self.pair_overlap / np.minimum(self.elem_radius[v.pair_i], self.elem_radius[v.pair_j])
+            if ratio.max() >= worst_ratio:
+                k = int(np.argmax(ratio))
+                b = self.body_gid[self.elem_body[v.pair_i[k]]]
+                o = self.body_gid[self.elem_body[v.pair_j[k]]]
+                what = f"bodies {b} and {o} overlap by {ratio[k]:.3g} of the radius"
+        found = [w for w in self.domain.allgather(what) if w]
+        what = found[0] if found else f"a body overlaps a wall by {worst_ratio:.3g} of its radius"
         raise InstabilityError(f"unstable at step {self.step_count} (t = {self.time:.6g} s): {what} "
                                f"(limit {self.max_overlap_fraction}); reduce the time step "
                                f"(now {self.dt_fraction:.3g} T_c) or the loading rate")
 
     def check_energy(self):
+        """Stop when the kinetic energy blows up (collective; SPEC §3 instability detection)."""
         from pardem.measure import kinetic_energy
         ke = kinetic_energy(self)
         if not math.isfinite(ke):
-            self.check_finite()
-        scale = float(self.body_mass.sum()) * (float(np.linalg.norm(self.gravity)) * float(
-            np.max(self.box_hi - self.box_lo)) + float(np.max(np.abs(self.wall_vel))) ** 2 if len(self.walls) else 0.0)
+            self.check_finite(collective=True)
+        mass = self.domain.exact_sum(self.body_mass[: self.n_bodies])
+        wall_speed = float(np.max(np.abs(self.wall_vel))) if len(self.walls) else 0.0
+        scale = mass * (float(np.linalg.norm(self.gravity)) * float(np.max(self.box_hi - self.box_lo)) + wall_speed**2)
         ref = getattr(self, "_ke_ref", None)
         if ref is None or ke < ref:
             self._ke_ref = max(ke, 1e-300)
         if scale > 0 and ke > self.energy_blowup_factor * max(scale, self._ke_ref):
-            v = np.einsum("ij,ij->i", self.body_vel, self.body_vel) * self.body_mass
-            b = int(np.argmax(v))
             raise InstabilityError(f"unstable at step {self.step_count}: kinetic energy {ke:.3g} J blew up "
-                                   f"(body {self.body_gid[b]} fastest); reduce the time step "
-                                   f"(now {self.dt_fraction:.3g} T_c)")
+                                   f"(> {self.energy_blowup_factor:g} x the energy scale {scale:.3g} J); "
+                                   f"reduce the time step (now {self.dt_fraction:.3g} T_c)")
 
     @property
     def contacts(self) -> int:
-        return int(self._stats[STAT_CONTACTS])
+        """Touching sphere pairs, counted once over all ranks."""
+        return int(self.domain.sum(int(self._stats[STAT_CONTACTS])))

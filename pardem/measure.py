@@ -10,58 +10,60 @@ import numpy as np
 
 
 def kinetic_energy(sim) -> float:
-    """Translational plus rotational kinetic energy, ½ m v² + ½ ω·L (J)."""
+    """Translational plus rotational kinetic energy Σ ½ m v² + ½ ω·L over all ranks (J), summed exactly."""
     n = sim.n_bodies
-    trans = 0.5 * float(np.einsum("i,ij,ij->", sim.body_mass[:n], sim.body_vel[:n], sim.body_vel[:n]))
-    rot = 0.5 * float(np.einsum("ij,ij->", sim.body_omega[:n], sim.body_angmom[:n]))
-    return trans + rot
+    per_body = 0.5 * (sim.body_mass[:n] * np.einsum("ij,ij->i", sim.body_vel[:n], sim.body_vel[:n])
+                      + np.einsum("ij,ij->i", sim.body_omega[:n], sim.body_angmom[:n]))
+    return sim.domain.exact_sum(per_body)
 
 
 def potential_energy(sim, datum=None) -> float:
-    """Gravitational potential energy −Σ m g·(x − datum) (J); datum defaults to the box bottom."""
+    """Gravitational potential energy −Σ m g·(x − datum) over all ranks (J); datum defaults to the box bottom."""
+    n = sim.n_bodies
     datum = sim.box_lo if datum is None else np.asarray(datum, float)
-    return float(-np.sum(sim.body_mass[:, None] * sim.gravity[None, :] * (sim.body_pos - datum[None, :])))
+    per_body = -sim.body_mass[:n] * ((sim.body_pos[:n] - datum[None, :]) @ sim.gravity)
+    return sim.domain.exact_sum(per_body)
 
 
 def contact_elastic_energy(sim) -> float:
-    """Elastic energy ½ k δ² stored in linear particle–particle springs (J); for energy checks."""
+    """Elastic energy ½ k δ² stored in linear particle–particle springs over all ranks (J)."""
     from pardem.contact.models import LINEAR, P_K1, P_MODEL
-    if sim.verlet is None or sim.verlet.n == 0:
-        return 0.0
     v = sim.verlet
+    if v is None or v.n == 0:
+        return sim.domain.exact_sum(np.zeros(0))
     rows = sim.params[sim.mat_row[sim.elem_material[v.pair_i], sim.elem_material[v.pair_j]]]
-    touching = (sim.pair_overlap > 0) & (rows[:, P_MODEL] == LINEAR)
-    return float(0.5 * np.sum(rows[touching, P_K1] * sim.pair_overlap[touching] ** 2))
+    touching = (sim.pair_overlap > 0) & (rows[:, P_MODEL] == LINEAR) & (v.pair_i < sim.n_elem_owned)
+    return sim.domain.exact_sum(0.5 * rows[touching, P_K1] * sim.pair_overlap[touching] ** 2)
 
 
 def body_contacts(sim) -> np.ndarray:
-    """Unique touching body pairs (n_c, 2) as body indices: clumps count once per partner (SPEC §5)."""
-    if sim.verlet is None or sim.verlet.n == 0:
+    """Unique touching body pairs (n_c, 2) as local row indices (owned or ghost) that involve an
+    owned body; clumps count once per partner (SPEC §5)."""
+    v = sim.verlet
+    if v is None or v.n == 0:
         return np.zeros((0, 2), np.int64)
     touching = sim.pair_overlap > 0
-    bi = sim.elem_body[sim.verlet.pair_i[touching]]
-    bj = sim.elem_body[sim.verlet.pair_j[touching]]
+    bi = sim.elem_body[v.pair_i[touching]]
+    bj = sim.elem_body[v.pair_j[touching]]
     pairs = np.stack([np.minimum(bi, bj), np.maximum(bi, bj)], axis=1)
     return np.unique(pairs, axis=0) if pairs.size else pairs
 
 
 def coordination_number(sim, exclude_rattlers=False) -> float:
-    """Z = 2 N_c / N_p over bodies (SPEC §5); with ``exclude_rattlers`` bodies with < 2 contacts are dropped."""
+    """Z = 2 N_c / N_p over bodies (SPEC §5), reduced over ranks.
+
+    With ``exclude_rattlers``, bodies with fewer than 2 contacts are rattlers:
+    Z = Σ deg(b) / N over the bodies with deg(b) >= 2 (one pass; a rank knows the
+    degree of each owned body, so the result does not depend on the rank count)."""
     n = sim.n_bodies
-    if n == 0:
-        return 0.0
     pairs = body_contacts(sim)
-    if not exclude_rattlers:
-        return 2.0 * pairs.shape[0] / n
-    keep = np.ones(n, bool)
-    while True:  # removing a rattler can make its partner a rattler
-        live = pairs[keep[pairs[:, 0]] & keep[pairs[:, 1]]] if pairs.size else pairs
-        deg = np.bincount(live.ravel(), minlength=n) if live.size else np.zeros(n, np.int64)
-        new_keep = keep & (deg >= 2)
-        if (new_keep == keep).all():
-            break
-        keep = new_keep
-    return 2.0 * live.shape[0] / keep.sum() if keep.sum() else 0.0
+    deg = np.bincount(pairs.ravel(), minlength=sim.body_gid.shape[0])[:n] if pairs.size else np.zeros(n, np.int64)
+    if exclude_rattlers:
+        keep = deg >= 2
+        total, count = sim.domain.sum(np.array([int(deg[keep].sum()), int(keep.sum())]))
+    else:
+        total, count = sim.domain.sum(np.array([int(deg.sum()), n]))
+    return float(total) / float(count) if count else 0.0
 
 
 class SettleMonitor:

@@ -22,6 +22,7 @@ import numpy as np
 from numba import njit
 
 from pardem.contact.models import P_MU, P_MU_ROLL, normal_force, tangential_damping
+from pardem.exact_sum import expansion_add
 from pardem.walls.geometry import wall_overlap
 
 HIST_FT = 0
@@ -128,7 +129,7 @@ def resolve_contact(row, delta, nx, ny, nz, vrx, vry, vrz, wrx, wry, wrz, m_eff,
 
 
 @njit(cache=True)
-def pair_forces(pair_i, pair_j, pair_shift, n_pairs, box_len,
+def pair_forces(pair_i, pair_j, pair_shift, n_pairs, box_len, n_owned_elem,
                 elem_pos, elem_radius, elem_body, elem_material,
                 body_pos, body_vel, body_omega, body_mass, body_inertia,
                 mat_row, params, history, dt,
@@ -138,8 +139,9 @@ def pair_forces(pair_i, pair_j, pair_shift, n_pairs, box_len,
     ``pair_i, pair_j, pair_shift`` (element indices and periodic image, the
     partner position being ``elem_pos[j] + shift*box_len``) come from the
     Verlet list. Writes per-pair overlap (m; <= 0 when apart) and normal force
-    (N), and updates ``stats`` (max δ/R, contact count, elastic energy of
-    linear/EEPA springs ∫f dδ estimate in J).
+    (N), and updates ``stats`` (max δ/R and the number of touching pairs whose
+    first element is owned, so that pairs seen by two ranks count once).
+    Forces land on ghost rows too; the caller ignores them ("newton off").
     """
     use_history = history.shape[1] > 0
     for k in range(n_pairs):
@@ -209,23 +211,26 @@ def pair_forces(pair_i, pair_j, pair_shift, n_pairs, box_len,
         ratio = delta / min(r_i, r_j)
         if ratio > stats[STAT_MAX_OVERLAP_RATIO]:
             stats[STAT_MAX_OVERLAP_RATIO] = ratio
-        stats[STAT_CONTACTS] += 1.0
+        if i < n_owned_elem:
+            stats[STAT_CONTACTS] += 1.0
 
 
 @njit(cache=True)
-def wall_forces(elem_pos, elem_radius, elem_body, elem_material,
+def wall_forces(n_owned_elem, elem_pos, elem_radius, elem_body, elem_material,
                 body_pos, body_vel, body_omega, body_mass, body_inertia,
                 wall_type, wall_geom, wall_shift, wall_vel, wall_active, wall_material,
                 mat_row, params, wall_history, dt,
-                force, torque, wall_force, wall_contacts, stats):
-    """Accumulate particle–wall contact forces (SPEC §2, R* = R_i, m* = m_i).
+                force, torque, wall_partials, wall_count, wall_contacts, stats):
+    """Accumulate particle–wall contact forces of the owned elements (SPEC §2, R* = R_i, m* = m_i).
 
-    ``wall_history`` has shape (n_elements, n_walls, HISTORY_COLUMNS) or
-    zero columns when no wall contact needs history. ``wall_force[w]``
-    receives the force the particles exert on wall w (N); ``wall_contacts[w]``
-    the number of touching spheres.
+    ``wall_history`` has shape (n_owned_elem, n_walls, HISTORY_COLUMNS) or
+    zero columns when no wall contact needs history. The force the particles
+    exert on wall w, component c, is accumulated exactly into the expansion
+    ``wall_partials[3 w + c, :wall_count[3 w + c]]`` (pardem.exact_sum), so the
+    total does not depend on the order of the terms or the number of ranks;
+    ``wall_contacts[w]`` counts the touching spheres.
     """
-    n_elem = elem_pos.shape[0]
+    n_elem = n_owned_elem
     n_wall = wall_type.shape[0]
     use_history = wall_history.shape[2] > 0
     for i in range(n_elem):
@@ -261,9 +266,9 @@ def wall_forces(elem_pos, elem_radius, elem_body, elem_material,
             torque[b, 0] += ay * fz - az * fy + rix
             torque[b, 1] += az * fx - ax * fz + riy
             torque[b, 2] += ax * fy - ay * fx + riz
-            wall_force[w, 0] -= fx
-            wall_force[w, 1] -= fy
-            wall_force[w, 2] -= fz
+            wall_count[3 * w] = expansion_add(wall_partials[3 * w], wall_count[3 * w], -fx)
+            wall_count[3 * w + 1] = expansion_add(wall_partials[3 * w + 1], wall_count[3 * w + 1], -fy)
+            wall_count[3 * w + 2] = expansion_add(wall_partials[3 * w + 2], wall_count[3 * w + 2], -fz)
             wall_contacts[w] += 1
             ratio = delta / r_i
             if ratio > stats[STAT_MAX_OVERLAP_RATIO]:
