@@ -520,8 +520,7 @@ class Simulation:
                         self.wall_material, self.mat_row, self.params, self.wall_history, self.dt,
                         self.body_force, self.body_torque, self.wall_partials, self.wall_partial_count,
                         self.wall_contacts, self._stats)
-            expansions = [self.wall_partials[k, : self.wall_partial_count[k]] for k in range(self.wall_partials.shape[0])]
-            self.wall_force[:] = self.domain.exact_sums(expansions).reshape(-1, 3)
+            self.wall_force[:] = self.domain.exact_sums(self.wall_partials, self.wall_partial_count).reshape(-1, 3)
         self._forces_valid = True
 
     def _update_ghosts_or_rebuild(self):
@@ -554,7 +553,10 @@ class Simulation:
         if self.dt is None:
             self.set_time_step(fraction=0.1)
         if not hasattr(self.domain, "cuts"):
+            # until now every rank held every body; keep the owned ones
             self.domain.configure(self, self.ghost_layer())
+            self._drop_ghosts()
+            self.keep_owned(self.domain.owns(self.wrapped(self.body_pos[: self.n_bodies])))
         self.wall_active = np.array([wl.active for wl in self.walls], dtype=np.bool_)
         if not self._forces_valid:
             angular_velocity(self.body_quat, self.body_angmom, self.body_inertia, self.body_isotropic,

@@ -150,9 +150,13 @@ class Scene:
             ins = plan["cfg"]
             sp = self.cfg["species"][ins["species"]]
             scales = radius_scales(plan["rng"], n, sp.get("radius_distribution"))
+            m = sim.n_elem_owned
+            gathered = sim.domain.allgather((sim.elem_pos[:m], sim.elem_radius[:m]))
+            existing_pos = np.concatenate([g[0] for g in gathered])
+            existing_radius = np.concatenate([g[1] for g in gathered])
             try:
                 com, quat = insert_random(plan["rng"], plan["region"], plan["template"], n,
-                                          existing_pos=sim.elem_pos, existing_radius=sim.elem_radius,
+                                          existing_pos=existing_pos, existing_radius=existing_radius,
                                           scales=scales)
             except InsertionError as exc:
                 raise InsertionError(f"insert[{plan['index']}]: {exc}") from None

@@ -52,9 +52,9 @@ class SerialDomain:
     def exact_sum(self, values) -> float:
         return fsum_expansions([exact_sum_local(values)])
 
-    def exact_sums(self, expansions: list) -> np.ndarray:
-        """Totals of several local expansions (one per quantity)."""
-        return np.array([fsum_expansions([e]) for e in expansions])
+    def exact_sums(self, partials: np.ndarray, counts: np.ndarray) -> np.ndarray:
+        """Totals of several quantities whose local expansions are ``partials[k, :counts[k]]``."""
+        return np.array([fsum_expansions([partials[k, : counts[k]]]) for k in range(partials.shape[0])])
 
     def allgather(self, obj) -> list:
         return [obj]

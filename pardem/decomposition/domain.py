@@ -1,0 +1,319 @@
+"""Spatial domain decomposition over MPI: migration, ghosts, load balance (ARCHITECTURE.md).
+
+The box is cut into a Cartesian grid of subdomains (``grid``); the cut
+planes of every split axis can move (shift load balancing). A rank owns the
+bodies whose centre of mass lies in its subdomain. At a rebuild:
+
+1. (every ``balance_every`` rebuilds) the cut planes move so each slab holds an
+   equal share of the bodies (histogram reduced over ranks, integer counts,
+   so every rank computes the same planes);
+2. bodies whose centre left the subdomain migrate to their new owner, whole
+   (all member spheres, their wall-contact history) together with every
+   pair-history row that involves them;
+3. ghosts are rebuilt: every owned body with a member sphere within the
+   ghost layer of another subdomain (periodic images included) is sent to that
+   rank as a read-only copy.
+
+Between rebuilds only the ghost state (position, velocity, angular velocity,
+orientation) is refreshed, with one ``Alltoallv``. Pairs crossing a boundary
+are computed on both sides ("newton off"), so no force is ever sent back.
+Periodic images are found by the minimum-image neighbour search, on one rank
+and across ranks alike: a ghost carries the owner's wrapped coordinates.
+
+Every owned body sees the same pairs, summed in the same global-id order, as
+in a one-rank run, so trajectories are bitwise identical for any rank count;
+reductions that feed back into the dynamics (wall forces, energies) use exact
+summation (:mod:`pardem.exact_sum`).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from mpi4py import MPI
+
+from pardem.engine import MAX_MEMBERS, SceneError
+from pardem.exact_sum import exact_sum_local, fsum_expansions
+
+GHOST_STATE_COLUMNS = 13  # pos 3, vel 3, omega 3, quat 4
+
+
+def choose_grid(lengths, size: int, halo: float, periodic=(False, False, False)):
+    """Processor grid (gx, gy, gz) with gx·gy·gz = size minimising the cut area, every
+    subdomain at least one ghost layer wide. Raises SceneError naming the largest sensible count."""
+    lengths = np.asarray(lengths, float)
+    best = None
+    for gx in range(1, size + 1):
+        if size % gx:
+            continue
+        for gy in range(1, size // gx + 1):
+            if (size // gx) % gy:
+                continue
+            g = np.array([gx, gy, size // gx // gy])
+            if np.any((g > 1) & (lengths / g < halo)):
+                continue
+            area = sum((g[a] - 1) * np.prod(np.delete(lengths, a)) for a in range(3))
+            key = (area, tuple(-g))
+            if best is None or key < best[0]:
+                best = (key, tuple(int(x) for x in g))
+    if best is None:
+        raise SceneError(f"decomposition: {size} ranks would make subdomains thinner than the ghost layer "
+                         f"({halo:.4g} m) in this box ({' x '.join(f'{x:.4g}' for x in lengths)} m); "
+                         f"at most {max_ranks(lengths, halo)} ranks are sensible")
+    return best[1]
+
+
+def max_ranks(lengths, halo: float) -> int:
+    """Largest rank count whose subdomains are all at least one ghost layer wide."""
+    return int(np.prod([max(1, int(math.floor(x / halo))) for x in np.asarray(lengths, float)]))
+
+
+def box_distance(points, lo, hi, box_lo, box_hi, periodic):
+    """Distance (m) from points (n,3) to the box [lo, hi], periodic images included."""
+    d2 = np.zeros(len(points))
+    for a in range(3):
+        x = points[:, a]
+        if periodic[a]:
+            length = box_hi[a] - box_lo[a]
+            da = np.min(np.stack([np.maximum(np.maximum(lo[a] - c, 0.0), c - hi[a])
+                                  for c in (x, x - length, x + length)]), axis=0)
+        else:
+            da = np.maximum(np.maximum(lo[a] - x, 0.0), x - hi[a])
+        d2 += da * da
+    return np.sqrt(d2)
+
+
+def balanced_cuts(counts, edges, parts: int, min_width: float):
+    """Cut planes (parts+1 values) splitting a histogram into equal shares (shift method),
+    each slab at least ``min_width`` wide."""
+    lo, hi = float(edges[0]), float(edges[-1])
+    total = counts.sum()
+    cuts = [lo]
+    if total == 0:
+        return np.linspace(lo, hi, parts + 1)
+    cdf = np.concatenate([[0], np.cumsum(counts)]).astype(float)
+    for k in range(1, parts):
+        target = total * k / parts
+        x = float(np.interp(target, cdf, edges))
+        x = max(x, cuts[-1] + min_width)
+        x = min(x, hi - (parts - k) * min_width)
+        cuts.append(x)
+    cuts.append(hi)
+    return np.array(cuts)
+
+
+class MPIDomain:
+    """Cartesian domain decomposition on an mpi4py communicator.
+
+    ``grid``: processor grid (3 ints) or None to choose it from the box shape;
+    ``balance_every``: rebalance the cut planes every N neighbour rebuilds (0 = off).
+    """
+
+    def __init__(self, comm=None, grid=None, balance_every=10):
+        self.comm = comm if comm is not None else MPI.COMM_WORLD
+        self.rank = self.comm.Get_rank()
+        self.size = self.comm.Get_size()
+        self.requested_grid = None if grid is None else tuple(int(g) for g in grid)
+        self.balance_every = int(balance_every)
+        self.migrations = 0
+        self.balances = 0
+        self._rebuilds = 0
+        self.send_idx = [np.zeros(0, np.int64)] * self.size
+        self.recv_counts = [0] * self.size
+
+    # ------------------------------------------------------------ geometry
+    def configure(self, sim, halo: float):
+        self.halo = float(halo)
+        self.box_lo = sim.box_lo.copy()
+        self.box_hi = sim.box_hi.copy()
+        lengths = sim.box_hi - sim.box_lo
+        if self.requested_grid is not None:
+            g = self.requested_grid
+            if int(np.prod(g)) != self.size:
+                raise SceneError(f"decomposition.grid: {list(g)} makes {int(np.prod(g))} subdomains but "
+                                 f"{self.size} ranks are running")
+            if any(g[a] > 1 and lengths[a] / g[a] < halo for a in range(3)):
+                raise SceneError(f"decomposition.grid: {list(g)} makes subdomains thinner than the ghost layer "
+                                 f"({halo:.4g} m); at most {max_ranks(lengths, halo)} ranks are sensible")
+            self.grid = g
+        else:
+            self.grid = choose_grid(lengths, self.size, halo, sim.periodic)
+        self.cuts = [np.linspace(sim.box_lo[a], sim.box_hi[a], self.grid[a] + 1) for a in range(3)]
+        self.coords = np.unravel_index(self.rank, self.grid)
+
+    def owner_of(self, com) -> np.ndarray:
+        com = np.atleast_2d(com)
+        idx = [np.clip(np.searchsorted(self.cuts[a][1:-1], com[:, a], side="right"), 0, self.grid[a] - 1)
+               for a in range(3)]
+        return np.ravel_multi_index(idx, self.grid).astype(np.int64)
+
+    def owns(self, com) -> np.ndarray:
+        return self.owner_of(com) == self.rank
+
+    def box_of(self, rank: int):
+        c = np.unravel_index(rank, self.grid)
+        lo = np.array([self.cuts[a][c[a]] for a in range(3)])
+        hi = np.array([self.cuts[a][c[a] + 1] for a in range(3)])
+        return lo, hi
+
+    # ------------------------------------------------------------ balance
+    def before_rebuild(self, sim):
+        self.halo = sim.ghost_layer()
+        self._rebuilds += 1
+        if self.balance_every > 0 and (self._rebuilds - 1) % self.balance_every == 0:
+            self.balance(sim)
+        for a in range(3):
+            if self.grid[a] > 1 and np.min(np.diff(self.cuts[a])) < self.halo * (1 - 1e-12):
+                raise SceneError(f"decomposition: a subdomain became thinner than the ghost layer "
+                                 f"({self.halo:.4g} m) along axis {'xyz'[a]}; use fewer ranks "
+                                 f"(at most {max_ranks(self.box_hi - self.box_lo, self.halo)})")
+
+    def balance(self, sim):
+        """Move the cut planes of every split axis to equal body counts (shift method)."""
+        n = sim.n_bodies
+        for a in range(3):
+            parts = self.grid[a]
+            if parts == 1:
+                continue
+            bins = max(256, 256 * parts)
+            edges = np.linspace(self.box_lo[a], self.box_hi[a], bins + 1)
+            local = np.histogram(np.clip(sim.body_pos[:n, a], self.box_lo[a], self.box_hi[a]), bins=edges)[0]
+            counts = np.empty_like(local)
+            self.comm.Allreduce(local.astype(np.int64), counts, op=MPI.SUM)
+            self.cuts[a] = balanced_cuts(counts, edges, parts, self.halo)
+        self.balances += 1
+
+    # ---------------------------------------------------------- migration
+    def migrate(self, sim, key_i, key_j, hist):
+        """Send bodies that left this subdomain, with their contact history; return merged history."""
+        n = sim.n_bodies
+        dest = self.owner_of(sim.body_pos[:n]) if n else np.zeros(0, np.int64)
+        leaving = dest != self.rank
+        sends = [None] * self.size
+        if leaving.any():
+            kb_i = key_i // MAX_MEMBERS
+            kb_j = key_j // MAX_MEMBERS
+            for r in np.unique(dest[leaving]):
+                idx = np.nonzero(dest == r)[0]
+                packed = sim.pack_bodies(idx)
+                gids = sim.body_gid[idx]
+                rows = np.isin(kb_i, gids) | np.isin(kb_j, gids)
+                packed["hist_i"] = key_i[rows]
+                packed["hist_j"] = key_j[rows]
+                packed["hist"] = hist[rows]
+                sends[int(r)] = packed
+        recv = self.comm.alltoall(sends)
+        moved = int(leaving.sum())
+        if moved:
+            sim.keep_owned(~leaving)
+        parts_i, parts_j, parts_h = [key_i], [key_j], [hist]
+        for p in recv:
+            if p is not None:
+                sim.append_packed(p)
+                parts_i.append(p["hist_i"])
+                parts_j.append(p["hist_j"])
+                parts_h.append(p["hist"])
+        self.migrations += self.comm.allreduce(moved, op=MPI.SUM)
+        if len(parts_i) == 1:
+            return key_i, key_j, hist
+        ki = np.concatenate(parts_i)
+        kj = np.concatenate(parts_j)
+        h = np.concatenate(parts_h)
+        order = np.lexsort((kj, ki))
+        ki, kj, h = ki[order], kj[order], h[order]
+        first = np.ones(len(ki), bool)
+        first[1:] = (ki[1:] != ki[:-1]) | (kj[1:] != kj[:-1])   # duplicates hold identical values
+        return ki[first], kj[first], h[first]
+
+    # -------------------------------------------------------------- ghosts
+    def build_ghosts(self, sim):
+        """Send copies of owned bodies within the ghost layer of other subdomains."""
+        m = sim.n_elem_owned
+        epos = sim.elem_pos[:m]
+        sends = [None] * self.size
+        self.send_idx = [np.zeros(0, np.int64)] * self.size
+        for r in range(self.size):
+            if r == self.rank or m == 0:
+                continue
+            lo, hi = self.box_of(r)
+            near = box_distance(epos, lo, hi, self.box_lo, self.box_hi, sim.periodic) < self.halo
+            if not near.any():
+                continue
+            bodies = np.unique(sim.elem_body[:m][near])
+            self.send_idx[r] = bodies
+            sends[r] = sim.pack_bodies(bodies, with_history=False)
+        recv = self.comm.alltoall(sends)
+        self.recv_counts = [0 if p is None else len(p["body_gid"]) for p in recv]
+        for p in recv:
+            if p is not None:
+                sim.append_ghosts(p)
+        self._send_counts = np.array([len(ix) for ix in self.send_idx], np.int64) * GHOST_STATE_COLUMNS
+        self._recv_counts = np.array(self.recv_counts, np.int64) * GHOST_STATE_COLUMNS
+        self._send_displ = np.concatenate([[0], np.cumsum(self._send_counts)[:-1]])
+        self._recv_displ = np.concatenate([[0], np.cumsum(self._recv_counts)[:-1]])
+        self._send_all = np.concatenate(self.send_idx) if self.size else np.zeros(0, np.int64)
+        self._sendbuf = np.empty((len(self._send_all), GHOST_STATE_COLUMNS))
+        self._recvbuf = np.empty((int(sum(self.recv_counts)), GHOST_STATE_COLUMNS))
+
+    def refresh_ghosts(self, sim):
+        """Overwrite ghost rows with their owners' current state (one Alltoallv)."""
+        idx = self._send_all
+        buf = self._sendbuf
+        buf[:, 0:3] = sim.body_pos[idx]
+        buf[:, 3:6] = sim.body_vel[idx]
+        buf[:, 6:9] = sim.body_omega[idx]
+        buf[:, 9:13] = sim.body_quat[idx]
+        rb = self._recvbuf
+        self.comm.Alltoallv([buf, self._send_counts, self._send_displ, MPI.DOUBLE],
+                            [rb, self._recv_counts, self._recv_displ, MPI.DOUBLE])
+        n = sim.n_bodies
+        g = rb.shape[0]
+        sim.body_pos[n:n + g] = rb[:, 0:3]
+        sim.body_vel[n:n + g] = rb[:, 3:6]
+        sim.body_omega[n:n + g] = rb[:, 6:9]
+        sim.body_quat[n:n + g] = rb[:, 9:13]
+
+    # ---------------------------------------------------------- reductions
+    def max(self, x):
+        if isinstance(x, np.ndarray):
+            out = np.empty_like(x)
+            self.comm.Allreduce(np.ascontiguousarray(x), out, op=MPI.MAX)
+            return out
+        return self.comm.allreduce(x, op=MPI.MAX)
+
+    def min(self, x):
+        if isinstance(x, np.ndarray):
+            out = np.empty_like(x)
+            self.comm.Allreduce(np.ascontiguousarray(x), out, op=MPI.MIN)
+            return out
+        return self.comm.allreduce(x, op=MPI.MIN)
+
+    def sum(self, x):
+        """Sum of integers (exact in any order); use :meth:`exact_sum` for floats."""
+        if isinstance(x, np.ndarray):
+            out = np.empty_like(x)
+            self.comm.Allreduce(np.ascontiguousarray(x), out, op=MPI.SUM)
+            return out
+        return self.comm.allreduce(x, op=MPI.SUM)
+
+    def exact_sum(self, values) -> float:
+        return fsum_expansions(self.comm.allgather(exact_sum_local(values)))
+
+    def exact_sums(self, partials: np.ndarray, counts: np.ndarray) -> np.ndarray:
+        """Totals of several quantities whose local expansions are ``partials[k, :counts[k]]`` (one Allgather)."""
+        q, width = partials.shape
+        send = np.empty((q, width + 1))
+        send[:, :width] = partials
+        send[:, width] = counts
+        recv = np.empty((self.size, q, width + 1))
+        self.comm.Allgather(send, recv)
+        out = np.empty(q)
+        for k in range(q):
+            out[k] = fsum_expansions([recv[r, k, : int(recv[r, k, width])] for r in range(self.size)])
+        return out
+
+    def allgather(self, obj) -> list:
+        return self.comm.allgather(obj)
+
+    def work_per_rank(self, sim) -> list:
+        return self.comm.allgather(sim.n_bodies)
