@@ -55,7 +55,16 @@ def _cmd_run(args):
         summary = run_scene(cfg, args.out, steps=args.steps, until=args.until, comm=comm,
                             overwrite=args.overwrite)
     except (ValueError, SceneError) as exc:   # ConfigError, InsertionError, SceneError: one line, no traceback
+        # raised on every rank alike (validation is deterministic), so all ranks return together
         return _user_error(exc, comm)
+    except Exception:                          # anything else on one rank: print it, end all ranks
+        if comm.size > 1:
+            import sys
+            import traceback
+            traceback.print_exc()
+            print(f"pardem: error on rank {comm.rank}; aborting all ranks", file=sys.stderr, flush=True)
+            comm.abort(1)
+        raise
     if comm.rank == 0:
         print(f"pardem: {summary['status']}: {summary['steps']} steps, t = {summary['simulated_time_s']:.6g} s, "
               f"wall {summary['wall_time_s']:.1f} s, {summary['rebuilds']} rebuilds; results in {args.out}")

@@ -18,6 +18,7 @@ Layout (units SI; see README "Scene files")::
     [[bodies]]    species, positions, velocities   (explicit placement)
     [[insert]]    species, count | solid_volume, region, batch, batch_interval, velocity
     [run]         steps | until, log_interval
+    [decomposition]  grid (processor grid, default automatic), balance_every (rebuilds; 0 = off)
 """
 from __future__ import annotations
 
@@ -59,6 +60,8 @@ _T = {
     "num2": (lambda v: isinstance(v, list) and len(v) == 2 and all(isinstance(x, _NUM) for x in v),
              "a list of 2 numbers"),
     "table": (lambda v: isinstance(v, dict), "a table"),
+    "int3": (lambda v: isinstance(v, list) and len(v) == 3 and all(isinstance(x, int) and x >= 1 for x in v),
+             "a list of 3 positive integers"),
     "points": (lambda v: isinstance(v, list) and all(_vec3(p) for p in v), "a list of [x, y, z] points"),
     "spheres": (lambda v: isinstance(v, list) and len(v) >= 1 and all(
         isinstance(p, list) and len(p) == 4 and all(isinstance(x, _NUM) for x in p) for p in v),
@@ -95,9 +98,10 @@ REGION = {"kind": ("str", REQ), "lo": ("vec3", None), "hi": ("vec3", None), "cen
 INSERT = {"species": ("str", REQ), "count": ("int", None), "solid_volume": ("num", None), "region": ("table", REQ),
           "batch": ("int", None), "batch_interval": ("num", 0.0), "velocity": ("vec3", [0.0, 0.0, 0.0]),
           "seed": ("int", None)}
+DECOMPOSITION = {"grid": ("int3", None), "balance_every": ("int", 10)}
 RUN = {"steps": ("int", None), "until": ("num", None), "log_interval": ("int", 1000)}
 TOP = {"simulation": "table", "domain": "table", "materials": "table", "contacts": "list", "species": "table",
-       "walls": "list", "bodies": "list", "insert": "list", "run": "table"}
+       "walls": "list", "bodies": "list", "insert": "list", "run": "table", "decomposition": "table"}
 
 
 def _check_table(data: dict, schema: dict, path: str) -> dict:
@@ -305,6 +309,9 @@ def validate(raw: dict) -> dict:
             raise ConfigError(f"{path}.region.kind: must be 'box' or 'cylinder', got {reg['kind']!r}")
         ii["region"] = reg
         cfg["insert"].append(ii)
+    cfg["decomposition"] = _check_table(raw.get("decomposition", {}), DECOMPOSITION, "decomposition")
+    if cfg["decomposition"]["balance_every"] < 0:
+        raise ConfigError("decomposition.balance_every: must be >= 0 (0 switches load balancing off)")
     cfg["run"] = _check_table(raw.get("run", {}), RUN, "run")
     if "steps" in cfg["run"] and "until" in cfg["run"]:
         raise ConfigError("run.steps: give either steps or until, not both")

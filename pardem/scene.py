@@ -55,6 +55,15 @@ def contact_row(c: dict, materials: dict) -> np.ndarray:
     return hertz_row(e_star, g_star, c["restitution"], c["mu"], c["mu_roll"])
 
 
+def max_scale(dist) -> float:
+    """Largest radius scale factor a distribution can produce (lognormal: median·e^{4σ})."""
+    if not dist:
+        return 1.0
+    if dist["kind"] == "uniform":
+        return float(dist["max"])
+    return float(dist.get("max", dist["median"] * math.exp(4 * dist["sigma"])))
+
+
 def make_region(reg: dict):
     if reg["kind"] == "box":
         return BoxRegion(tuple(reg["lo"]), tuple(reg["hi"]))
@@ -82,12 +91,17 @@ def make_wall(w: dict) -> Wall:
 class Scene:
     """A simulation plus its pending rainfall insertions, built from a resolved config."""
 
-    def __init__(self, cfg: dict):
+    def __init__(self, cfg: dict, comm=None):
         self.cfg = cfg
         s = cfg["simulation"]
         d = cfg["domain"]
+        domain = None
+        if comm is not None and comm.size > 1:
+            from pardem.decomposition.domain import MPIDomain
+            dec = cfg["decomposition"]
+            domain = MPIDomain(comm.mpi_comm, grid=dec.get("grid"), balance_every=dec["balance_every"])
         self.sim = Simulation(d["lo"], d["hi"], d["periodic"], s["gravity"], s.get("skin"),
-                              s["max_overlap_fraction"], s["seed"])
+                              s["max_overlap_fraction"], s["seed"], domain=domain)
         sim = self.sim
         for name, m in cfg["materials"].items():
             e = _youngs(m) if ("youngs_modulus" in m or "shear_modulus" in m) else math.nan
@@ -95,6 +109,11 @@ class Scene:
         for c in cfg["contacts"]:
             sim.set_contact(c["materials"][0], c["materials"][1], contact_row(c, cfg["materials"]))
         self.templates = {name: make_template(name, sp) for name, sp in cfg["species"].items()}
+        for name, tmpl in self.templates.items():       # sizes the ghost layer before any body exists
+            sim.register_template(tmpl)
+        sim.extra_materials = tuple(sim.materials[sp["material"]].index for sp in cfg["species"].values())
+        sim.max_template_scale = max([1.0] + [max_scale(sp.get("radius_distribution"))
+                                              for sp in cfg["species"].values()])
         for w in cfg["walls"]:
             sim.add_wall(make_wall(w))
         rng = np.random.default_rng(s["seed"])
@@ -195,9 +214,6 @@ def run_scene(cfg: dict, out_dir: str, steps=None, until=None, comm=None, overwr
     """Build, validate and run a scene; write ``summary.json`` and ``config.resolved.toml`` into out_dir."""
     rank = comm.rank if comm is not None else 0
     size = comm.size if comm is not None else 1
-    if size > 1:
-        raise SceneError("pardem run: this build runs scenes on 1 rank; the MPI decomposition "
-                         "(issue 4) is not implemented yet; run without mpirun")
     run = cfg["run"]
     if steps is None and until is None:
         steps, until = run.get("steps"), run.get("until")
@@ -206,22 +222,26 @@ def run_scene(cfg: dict, out_dir: str, steps=None, until=None, comm=None, overwr
     if os.path.exists(os.path.join(out_dir, "summary.json")) and not overwrite:
         raise ConfigError(f"--out {out_dir}: already holds a run (summary.json); use --overwrite or a new directory")
     t_wall = time.perf_counter()
-    scene = Scene(cfg)
+    scene = Scene(cfg, comm)
     sim = scene.sim
     scene.insert_due()
     s = cfg["simulation"]
     dt, frac = sim.set_time_step(dt=s.get("dt"), fraction=s.get("dt_fraction"))
+    sim.setup()          # decomposition and ghost-layer checks happen here, before any step
     warnings = []
     if frac > 0.5:
         warnings.append(f"time step {dt:.3g} s is {frac:.2f} T_c (> 0.5 T_c): expect inaccurate or unstable results")
-    os.makedirs(out_dir, exist_ok=True)
-    with open(os.path.join(out_dir, "config.resolved.toml"), "w") as fh:
-        fh.write(to_toml(cfg))
     if rank == 0:
+        os.makedirs(out_dir, exist_ok=True)
+        with open(os.path.join(out_dir, "config.resolved.toml"), "w") as fh:
+            fh.write(to_toml(cfg))
         for w in warnings:
             print(f"pardem: warning: {w}", file=sys.stderr)
-        print(f"pardem: T_c = {sim.critical_time_step():.4g} s, dt = {dt:.4g} s ({frac:.3f} T_c), "
-              f"{sim.n_bodies} bodies, {len(sim.walls)} walls")
+    t_c = sim.critical_time_step()
+    n_total = sim.domain.sum(sim.n_bodies)
+    if rank == 0:
+        print(f"pardem: T_c = {t_c:.4g} s, dt = {dt:.4g} s ({frac:.3f} T_c), {n_total} bodies, "
+              f"{len(sim.walls)} walls, {size} rank(s), grid {tuple(sim.domain.grid)}")
     total = steps if steps is not None else int(math.ceil(until / dt - 1e-9))
     progress = Progress("run", total, enabled=(rank == 0))
     interval = run["log_interval"]
@@ -237,23 +257,65 @@ def run_scene(cfg: dict, out_dir: str, steps=None, until=None, comm=None, overwr
             sim.run(steps=chunk)
             done += chunk
             scene.insert_due()
-            progress.update(done, sim.time, f"bodies {sim.n_bodies} contacts {sim.contacts}")
+            contacts = sim.contacts
+            progress.update(done, sim.time, f"bodies {sim.domain.sum(sim.n_bodies)} contacts {contacts}")
     except InstabilityError as exc:
         status = "unstable"
         message = str(exc)
         if rank == 0:
             print(f"pardem: error: {message}", file=sys.stderr)
     from pardem.measure import coordination_number, kinetic_energy
+    work = sim.domain.work_per_rank(sim)
     summary = {
         "status": status, "message": message, "steps": sim.step_count, "simulated_time_s": sim.time,
         "wall_time_s": time.perf_counter() - t_wall, "ranks": size, "rebuilds": sim.rebuilds,
-        "migrations": 0, "dt_s": dt, "dt_fraction_of_tc": frac, "critical_time_step_s": sim.critical_time_step(),
-        "bodies": sim.n_bodies, "spheres": int(sim.elem_pos.shape[0]), "contacts": sim.contacts,
+        "migrations": int(sim.domain.migrations), "dt_s": dt, "dt_fraction_of_tc": frac, "critical_time_step_s": sim.critical_time_step(),
+        "bodies": int(sim.domain.sum(sim.n_bodies)), "spheres": int(sim.domain.sum(sim.n_elem_owned)),
+        "contacts": sim.contacts, "grid": list(sim.domain.grid), "bodies_per_rank": work,
+        "max_over_mean_bodies": float(max(work) / (sum(work) / len(work))) if sum(work) else 1.0,
         "coordination_number": coordination_number(sim), "kinetic_energy_J": kinetic_energy(sim),
         "inserted": scene.inserted, "not_inserted": int(sum(p["remaining"] for p in scene.pending)),
         "wall_forces_N": {w.name: sim.wall_force[k].tolist() for k, w in enumerate(sim.walls)},
         "warnings": warnings,
     }
-    with open(os.path.join(out_dir, "summary.json"), "w") as fh:
-        json.dump(summary, fh, indent=2)
+    write_state_parts(sim, os.path.join(out_dir, "state"))
+    if rank == 0:
+        with open(os.path.join(out_dir, "summary.json"), "w") as fh:
+            json.dump(summary, fh, indent=2)
     return summary
+
+
+def write_state_parts(sim, directory: str):
+    """Final state, one part file per rank (owned rows, no gather): ``state/rank<k>.npz``.
+
+    Holds ids, positions, velocities, angular velocities and momenta, orientations,
+    and the contact history of the pairs whose first element is owned. Read back
+    with :func:`read_state`, which merges the parts in global-id order."""
+    os.makedirs(directory, exist_ok=True)
+    n = sim.n_bodies
+    v = sim.verlet
+    own = v.pair_i < sim.n_elem_owned if v is not None else np.zeros(0, bool)
+    np.savez(os.path.join(directory, f"rank{sim.domain.rank}.npz"), size=sim.domain.size,
+             id=sim.body_gid[:n], position=sim.body_pos[:n], velocity=sim.body_vel[:n],
+             angular_velocity=sim.body_omega[:n], angular_momentum=sim.body_angmom[:n],
+             orientation=sim.body_quat[:n],
+             contact_i=v.key_i[own], contact_j=v.key_j[own], contact_history=sim.pair_history[own])
+
+
+def read_state(directory: str) -> dict:
+    """Merge the part files of :func:`write_state_parts` (a run directory or its ``state/``):
+    bodies sorted by id, contacts by (i, j)."""
+    if os.path.isdir(os.path.join(directory, "state")):
+        directory = os.path.join(directory, "state")
+    parts = sorted(f for f in os.listdir(directory) if f.startswith("rank") and f.endswith(".npz"))
+    data = [dict(np.load(os.path.join(directory, f))) for f in parts]
+    if not data or len(data) != int(data[0]["size"]):
+        raise ValueError(f"{directory}: incomplete state ({len(data)} part files)")
+    out = {k: np.concatenate([d[k] for d in data]) for k in data[0] if k != "size"}
+    order = np.argsort(out["id"], kind="stable")
+    for k in ("id", "position", "velocity", "angular_velocity", "angular_momentum", "orientation"):
+        out[k] = out[k][order]
+    order = np.lexsort((out["contact_j"], out["contact_i"]))
+    for k in ("contact_i", "contact_j", "contact_history"):
+        out[k] = out[k][order]
+    return out
