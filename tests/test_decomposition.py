@@ -1,0 +1,155 @@
+"""Domain decomposition: geometry units, rank invariance, load balance, bad input (issue 4)."""
+import numpy as np
+import pytest
+
+from pardem.contact.models import eepa_row
+from pardem.engine import SceneError, Simulation
+from pardem.insertion import BoxRegion, insert_random
+from pardem.particles.shapes import paired_sphere_template, sphere_template
+from pardem.walls.walls import ConstantVelocity, Wall
+
+D = 1e-3
+
+
+def compaction_scene(n_bodies=500, domain=None, box=(0.012, 0.012, 0.014), seed=3, lower_fraction=1.0):
+    """Paired spheres with EEPA adhesion, periodic in x and y, compacted by a moving platen."""
+    lx, ly, lz = box
+    sim = Simulation([0, 0, 0], [lx, ly, lz], periodic=(True, True, False), gravity=(0, 0, -9.81),
+                     domain=domain, seed=1)
+    sim.add_material("p", 2500.0)
+    sim.add_material("w", 7800.0)
+    sim.set_contact("p", "p", eepa_row(1000.0, 3500.0, -0.001, 0.0, mu=0.5, mu_roll=0.001))
+    sim.set_contact("p", "w", eepa_row(1000.0, 3500.0, 0.0, 0.0, mu=0.3))
+    sim.add_wall(Wall("floor", "plane", "w", point=(0, 0, 0), normal=(0, 0, 1)))
+    sim.add_wall(Wall("top", "plane", "w", point=(0, 0, lz - 0.0005), normal=(0, 0, -1),
+                      motion=ConstantVelocity((0, 0, -0.3))))
+    tmpl = paired_sphere_template(D)
+    rng = np.random.default_rng(seed)
+    com, quat = insert_random(rng, BoxRegion((0, 0, 0.0005), (lx, ly, 0.0005 + (lz - 0.002) * lower_fraction)),
+                              tmpl, n_bodies)
+    sim.add_bodies(tmpl, "p", com, quat=quat, vel=[0, 0, -0.5])
+    sim.set_time_step(fraction=0.2)
+    return sim
+
+
+def state(sim):
+    n = sim.n_bodies
+    own = sim.verlet.pair_i < sim.n_elem_owned
+    return {"id": sim.body_gid[:n], "pos": sim.body_pos[:n], "vel": sim.body_vel[:n],
+            "omega": sim.body_omega[:n], "quat": sim.body_quat[:n], "ki": sim.verlet.key_i[own],
+            "kj": sim.verlet.key_j[own], "hist": sim.pair_history[own]}
+
+
+def merged(parts):
+    out = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    o = np.argsort(out["id"])
+    for k in ("id", "pos", "vel", "omega", "quat"):
+        out[k] = out[k][o]
+    o = np.lexsort((out["kj"], out["ki"]))
+    for k in ("ki", "kj", "hist"):
+        out[k] = out[k][o]
+    return out
+
+
+# ------------------------------------------------------------------ geometry (serial)
+def test_choose_grid_splits_the_long_axis_and_refuses_too_many_ranks():
+    from pardem.decomposition.domain import choose_grid, max_ranks
+    assert choose_grid([1.0, 1.0, 4.0], 4, 0.1) == (1, 1, 4)
+    assert choose_grid([2.0, 2.0, 1.0], 4, 0.1) == (2, 2, 1)
+    assert max_ranks([1.0, 1.0, 0.5], 0.3) == 3 * 3 * 1
+    with pytest.raises(SceneError, match=r"at most 9 ranks"):
+        choose_grid([1.0, 1.0, 0.5], 16, 0.3)
+
+
+def test_balanced_cuts_equal_shares_and_min_width():
+    from pardem.decomposition.domain import balanced_cuts
+    edges = np.linspace(0, 3, 301)
+    counts = np.zeros(300, np.int64)
+    counts[:100] = 10                      # everything in the lower third
+    cuts = balanced_cuts(counts, edges, 4, 0.1)
+    assert cuts[0] == 0 and cuts[-1] == 3
+    shares = [counts[(edges[:-1] >= a) & (edges[:-1] < b)].sum() for a, b in zip(cuts[:-1], cuts[1:])]
+    assert max(shares) <= 1.05 * np.mean(shares[:3]) and np.diff(cuts).min() >= 0.1 - 1e-12
+
+
+def test_box_distance_periodic():
+    from pardem.decomposition.domain import box_distance
+    pts = np.array([[0.05, 0.5, 0.5], [0.5, 0.5, 0.5], [0.95, 0.5, 0.5]])
+    d = box_distance(pts, np.array([0.6, 0, 0]), np.array([0.9, 1, 1]), np.zeros(3), np.ones(3),
+                     np.array([True, False, False]))
+    assert d == pytest.approx([0.15, 0.1, 0.05])
+
+
+def test_serial_domain_scene_runs_and_counts():
+    sim = compaction_scene(200)
+    sim.run(steps=200)
+    assert sim.domain.size == 1 and sim.rebuilds >= 1
+
+
+# ------------------------------------------------------------------ MPI
+def _invariance(n_bodies, steps):
+    from mpi4py import MPI
+    from pardem.decomposition.domain import MPIDomain
+    comm = MPI.COMM_WORLD
+    par = compaction_scene(n_bodies, domain=MPIDomain(comm, balance_every=3))
+    par.run(steps=steps)
+    parts = comm.allgather(state(par))
+    ser = compaction_scene(n_bodies)          # the same scene on one rank, computed by every rank
+    ser.run(steps=steps)
+    a, b = merged(parts), merged([state(ser)])
+    for k in a:
+        assert np.array_equal(a[k], b[k]), f"{k} differs between {comm.size} ranks and 1 rank"
+    assert np.array_equal(par.wall_force, ser.wall_force)
+    assert par.rebuilds == ser.rebuilds and par.rebuilds >= 10
+    assert par.domain.migrations > 0 and (b["hist"][:, 3] > 0).any()  # plastic history travelled
+    assert par.contacts == ser.contacts
+
+
+@pytest.mark.mpi(n=2, timeout=600)
+def test_rank_invariance_2_ranks():
+    _invariance(500, 1200)
+
+
+@pytest.mark.mpi(n=3, timeout=900)
+def test_rank_invariance_3_ranks():
+    _invariance(400, 900)
+
+
+@pytest.mark.mpi(n=4, timeout=900)
+def test_rank_invariance_4_ranks_and_load_balance():
+    _invariance(400, 900)
+
+
+@pytest.mark.mpi(n=4, timeout=900)
+def test_load_balance_silo_column():
+    """Bodies only in the lower third of a tall column: balancing ends with max/mean <= 1.15."""
+    from mpi4py import MPI
+    from pardem.decomposition.domain import MPIDomain
+    sim = Simulation([0, 0, 0], [0.01, 0.01, 0.09], gravity=(0, 0, -9.81),
+                     domain=MPIDomain(MPI.COMM_WORLD, balance_every=1))
+    sim.add_material("p", 2500.0)
+    sim.add_material("w", 7800.0)
+    sim.set_contact("p", "p", eepa_row(1000.0, 3500.0, 0.0, 0.0, mu=0.3))
+    sim.set_contact("p", "w", eepa_row(1000.0, 3500.0, 0.0, 0.0, mu=0.3))
+    sim.add_wall(Wall("floor", "plane", "w", point=(0, 0, 0), normal=(0, 0, 1)))
+    tmpl = sphere_template(0.5 * D)
+    com, _ = insert_random(np.random.default_rng(5), BoxRegion((0, 0, 0), (0.01, 0.01, 0.03)), tmpl, 1500)
+    sim.add_bodies(tmpl, "p", com)
+    sim.set_time_step(fraction=0.2)
+    sim.run(steps=300)
+    work = sim.domain.work_per_rank(sim)
+    assert sim.domain.grid == (1, 1, 4)
+    assert max(work) / np.mean(work) <= 1.15, work
+
+
+@pytest.mark.mpi(n=3)
+def test_too_many_ranks_and_bad_grid_are_refused():
+    from mpi4py import MPI
+    from pardem.decomposition.domain import MPIDomain
+    comm = MPI.COMM_WORLD
+    tiny = compaction_scene(5, domain=MPIDomain(comm), box=(0.006, 0.006, 0.004))
+    with pytest.raises(SceneError, match=r"at most \d+ ranks"):
+        tiny.setup()
+    bad = compaction_scene(20, domain=MPIDomain(comm, grid=(2, 2, 1)))
+    with pytest.raises(SceneError, match=r"grid: \[2, 2, 1\] makes 4 subdomains but 3 ranks"):
+        bad.setup()
