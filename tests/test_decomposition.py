@@ -59,6 +59,7 @@ def test_choose_grid_splits_the_long_axis_and_refuses_too_many_ranks():
     assert max_ranks([1.0, 1.0, 0.5], 0.3) == 3 * 3 * 1
     with pytest.raises(SceneError, match=r"at most 9 ranks"):
         choose_grid([1.0, 1.0, 0.5], 16, 0.3)
+    assert max_ranks([1.0, 1.0, 0.5], 0.3, upto=7) == 6      # 7 is prime: no grid fits, 6 = 3 x 2 does
 
 
 def test_balanced_cuts_equal_shares_and_min_width():
@@ -147,8 +148,8 @@ def test_too_many_ranks_and_bad_grid_are_refused():
     from mpi4py import MPI
     from pardem.decomposition.domain import MPIDomain
     comm = MPI.COMM_WORLD
-    tiny = compaction_scene(5, domain=MPIDomain(comm), box=(0.006, 0.006, 0.004))
-    with pytest.raises(SceneError, match=r"at most \d+ ranks"):
+    tiny = compaction_scene(3, domain=MPIDomain(comm), box=(0.003, 0.003, 0.0035))
+    with pytest.raises(SceneError, match=r"3 ranks would make subdomains thinner .* at most 2 ranks"):
         tiny.setup()
     bad = compaction_scene(20, domain=MPIDomain(comm, grid=(2, 2, 1)))
     with pytest.raises(SceneError, match=r"grid: \[2, 2, 1\] makes 4 subdomains but 3 ranks"):

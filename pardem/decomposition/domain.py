@@ -42,6 +42,15 @@ def choose_grid(lengths, size: int, halo: float, periodic=(False, False, False))
     """Processor grid (gx, gy, gz) with gx·gy·gz = size minimising the cut area, every
     subdomain at least one ghost layer wide. Raises SceneError naming the largest sensible count."""
     lengths = np.asarray(lengths, float)
+    best = _best_grid(lengths, size, halo)
+    if best is None:
+        raise SceneError(f"decomposition: {size} ranks would make subdomains thinner than the ghost layer "
+                         f"({halo:.4g} m) in this box ({' x '.join(f'{x:.4g}' for x in lengths)} m); "
+                         f"at most {max_ranks(lengths, halo, size)} ranks are sensible")
+    return best
+
+
+def _best_grid(lengths, size, halo):
     best = None
     for gx in range(1, size + 1):
         if size % gx:
@@ -56,16 +65,19 @@ def choose_grid(lengths, size: int, halo: float, periodic=(False, False, False))
             key = (area, tuple(-g))
             if best is None or key < best[0]:
                 best = (key, tuple(int(x) for x in g))
-    if best is None:
-        raise SceneError(f"decomposition: {size} ranks would make subdomains thinner than the ghost layer "
-                         f"({halo:.4g} m) in this box ({' x '.join(f'{x:.4g}' for x in lengths)} m); "
-                         f"at most {max_ranks(lengths, halo)} ranks are sensible")
-    return best[1]
+    return None if best is None else best[1]
 
 
-def max_ranks(lengths, halo: float) -> int:
-    """Largest rank count whose subdomains are all at least one ghost layer wide."""
-    return int(np.prod([max(1, int(math.floor(x / halo))) for x in np.asarray(lengths, float)]))
+def max_ranks(lengths, halo: float, upto: int | None = None) -> int:
+    """Largest rank count (not above ``upto``) whose subdomains can all be one ghost layer wide."""
+    lengths = np.asarray(lengths, float)
+    top = int(np.prod([max(1, int(math.floor(x / halo))) for x in lengths]))
+    if upto is None or upto >= top:
+        return top
+    for p in range(upto, 0, -1):
+        if _best_grid(lengths, p, halo) is not None:
+            return p
+    return 1
 
 
 def box_distance(points, lo, hi, box_lo, box_hi, periodic):
@@ -134,7 +146,7 @@ class MPIDomain:
                                  f"{self.size} ranks are running")
             if any(g[a] > 1 and lengths[a] / g[a] < halo for a in range(3)):
                 raise SceneError(f"decomposition.grid: {list(g)} makes subdomains thinner than the ghost layer "
-                                 f"({halo:.4g} m); at most {max_ranks(lengths, halo)} ranks are sensible")
+                                 f"({halo:.4g} m); at most {max_ranks(lengths, halo, self.size)} ranks are sensible")
             self.grid = g
         else:
             self.grid = choose_grid(lengths, self.size, halo, sim.periodic)
@@ -166,7 +178,7 @@ class MPIDomain:
             if self.grid[a] > 1 and np.min(np.diff(self.cuts[a])) < self.halo * (1 - 1e-12):
                 raise SceneError(f"decomposition: a subdomain became thinner than the ghost layer "
                                  f"({self.halo:.4g} m) along axis {'xyz'[a]}; use fewer ranks "
-                                 f"(at most {max_ranks(self.box_hi - self.box_lo, self.halo)})")
+                                 f"(at most {max_ranks(self.box_hi - self.box_lo, self.halo, self.size)})")
 
     def balance(self, sim):
         """Move the cut planes of every split axis to equal body counts (shift method)."""
