@@ -33,7 +33,7 @@ def collect_info(comm) -> dict:
     if comm.mpi_comm is not None:
         from mpi4py import MPI
 
-        info["mpi_library"] = MPI.Get_library_version().strip().splitlines()[0].strip()
+        info["mpi_library"] = MPI.Get_library_version().replace("\x00", "").strip().splitlines()[0].strip()
     try:
         import h5py
     except ImportError:

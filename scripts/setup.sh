@@ -9,6 +9,7 @@ cd "$(dirname "$0")/.."
 ROOT=$PWD
 VENV=${PARDEM_VENV:-$ROOT/.venv}
 PY=${PYTHON:-python3}
+OVERRIDDEN=${MPICC:-}${MPIRUN:-}${PARDEM_HDF5_DIR:-}${HDF5_DIR:-}   # site setup given: never apt-get
 export MPICC=${MPICC:-mpicc}
 MPIRUN=${MPIRUN:-mpirun}
 APT_PKGS="openmpi-bin libopenmpi-dev libhdf5-openmpi-dev pkg-config"
@@ -23,7 +24,12 @@ HASH=$( { cat pyproject.toml scripts/setup.sh; echo "$HDF5_DIR $MPICC $PY"; } | 
 STAMP="$VENV/.pardem-setup-$HASH"
 VPY="$VENV/bin/python"
 
-have_system() { command -v "$MPICC" >/dev/null && command -v "$MPIRUN" >/dev/null && [[ -d $HDF5_DIR ]]; }
+missing() {
+    command -v "$MPICC" >/dev/null || echo -n "$MPICC "
+    command -v "$MPIRUN" >/dev/null || echo -n "$MPIRUN "
+    [[ -d $HDF5_DIR ]] || echo -n "$HDF5_DIR"
+}
+have_system() { [[ -z $(missing) ]]; }
 # source build = one MPI.*.so linked to the system libmpi (PyPI wheels ship per-ABI MPI.<abi>.*.so stubs)
 ok_mpi4py()  { "$VPY" -c "
 import glob, os, subprocess, mpi4py
@@ -44,13 +50,13 @@ fi
 # 1. System MPI + parallel HDF5.
 if have_system; then
     log "system MPI ok: $(command -v "$MPICC"), $(command -v "$MPIRUN"); parallel HDF5: $HDF5_DIR"
-elif [[ $(id -u) == 0 ]] && command -v apt-get >/dev/null && [[ -z ${PARDEM_HDF5_DIR:-} ]]; then
+elif [[ $(id -u) == 0 ]] && command -v apt-get >/dev/null && [[ -z $OVERRIDDEN ]]; then
     log "installing system packages: apt-get install -y $APT_PKGS"
     DEBIAN_FRONTEND=noninteractive apt-get update -qq
     DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $APT_PKGS >/dev/null
-    have_system || die "still missing $MPICC/$MPIRUN/$HDF5_DIR after apt-get install"
+    have_system || die "still missing after apt-get install: $(missing)"
 else
-    die "missing MPI compiler/launcher ($MPICC, $MPIRUN) or parallel HDF5 ($HDF5_DIR): run 'sudo apt-get install -y $APT_PKGS', or on a cluster 'module load <mpi> <hdf5-parallel>' and set MPICC=... PARDEM_HDF5_DIR=<hdf5 prefix>"
+    die "missing $(missing) (MPI compiler, launcher, parallel HDF5 dir): run 'sudo apt-get install -y $APT_PKGS', or on a cluster 'module load <mpi> <hdf5-parallel>' and set MPICC=... PARDEM_HDF5_DIR=<hdf5 prefix>"
 fi
 
 # 2. Virtual environment.

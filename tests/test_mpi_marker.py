@@ -96,4 +96,4 @@ def test_pardem_info_under_mpirun():
     assert out.count('"ranks"') == 1, out
     assert info["ranks"] == 2 and info["comm"] == "MPIComm"
     assert info["parallel_hdf5"] is True, info
-    assert info["mpi_library"].startswith(("Open MPI", "MPICH", "Intel")), info
+    assert info["mpi_library"].startswith(("Open MPI", "MPICH", "Intel")) and "\x00" not in info["mpi_library"], info
