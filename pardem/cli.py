@@ -34,6 +34,8 @@ def _args_run(p):
     g.add_argument("--steps", type=int, help="number of time steps to run")
     g.add_argument("--until", type=float, help="simulated time to run to (s)")
     p.add_argument("--overwrite", action="store_true", help="allow writing into a directory holding a run")
+    p.add_argument("--restart", metavar="CHECKPOINT",
+                   help="continue from a checkpoint (or the newest one in a run directory), on any rank count")
 
 
 def _user_error(exc, comm) -> int:
@@ -53,7 +55,7 @@ def _cmd_run(args):
     try:
         cfg = config.load(args.config, args.overrides)
         summary = run_scene(cfg, args.out, steps=args.steps, until=args.until, comm=comm,
-                            overwrite=args.overwrite)
+                            overwrite=args.overwrite, restart=args.restart)
     except (ValueError, SceneError) as exc:   # ConfigError, InsertionError, SceneError: one line, no traceback
         # raised on every rank alike (validation is deterministic), so all ranks return together
         return _user_error(exc, comm)
@@ -68,7 +70,8 @@ def _cmd_run(args):
     if comm.rank == 0:
         print(f"pardem: {summary['status']}: {summary['steps']} steps, t = {summary['simulated_time_s']:.6g} s, "
               f"wall {summary['wall_time_s']:.1f} s, {summary['rebuilds']} rebuilds; results in {args.out}")
-    return 0 if summary["status"] == "completed" else 1
+    # 75 (EX_TEMPFAIL): checkpointed on a signal, not finished -- job scripts requeue on it
+    return {"completed": 0, "interrupted": 75}.get(summary["status"], 1)
 
 
 def _args_curve(p):

@@ -19,6 +19,7 @@ Layout (units SI; see README "Scene files")::
     [[insert]]    species, count | solid_volume, region, batch, batch_interval, velocity
     [run]         steps | until, log_interval
     [decomposition]  grid (processor grid, default automatic), balance_every (rebuilds; 0 = off)
+    [output]      checkpoint_interval (steps), checkpoint_minutes, snapshot_interval (steps), contacts
 """
 from __future__ import annotations
 
@@ -99,9 +100,12 @@ INSERT = {"species": ("str", REQ), "count": ("int", None), "solid_volume": ("num
           "batch": ("int", None), "batch_interval": ("num", 0.0), "velocity": ("vec3", [0.0, 0.0, 0.0]),
           "seed": ("int", None)}
 DECOMPOSITION = {"grid": ("int3", None), "balance_every": ("int", 10)}
+OUTPUT = {"checkpoint_interval": ("int", 0), "checkpoint_minutes": ("num", 0.0), "snapshot_interval": ("int", 0),
+          "contacts": ("bool", False)}
 RUN = {"steps": ("int", None), "until": ("num", None), "log_interval": ("int", 1000)}
 TOP = {"simulation": "table", "domain": "table", "materials": "table", "contacts": "list", "species": "table",
-       "walls": "list", "bodies": "list", "insert": "list", "run": "table", "decomposition": "table"}
+       "walls": "list", "bodies": "list", "insert": "list", "run": "table", "decomposition": "table",
+       "output": "table"}
 
 
 def _check_table(data: dict, schema: dict, path: str) -> dict:
@@ -312,6 +316,10 @@ def validate(raw: dict) -> dict:
     cfg["decomposition"] = _check_table(raw.get("decomposition", {}), DECOMPOSITION, "decomposition")
     if cfg["decomposition"]["balance_every"] < 0:
         raise ConfigError("decomposition.balance_every: must be >= 0 (0 switches load balancing off)")
+    cfg["output"] = _check_table(raw.get("output", {}), OUTPUT, "output")
+    _positive(cfg["output"]["checkpoint_interval"], "output.checkpoint_interval", allow_zero=True)
+    _positive(cfg["output"]["checkpoint_minutes"], "output.checkpoint_minutes", allow_zero=True)
+    _positive(cfg["output"]["snapshot_interval"], "output.snapshot_interval", allow_zero=True)
     cfg["run"] = _check_table(raw.get("run", {}), RUN, "run")
     if "steps" in cfg["run"] and "until" in cfg["run"]:
         raise ConfigError("run.steps: give either steps or until, not both")

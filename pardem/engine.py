@@ -475,6 +475,13 @@ class Simulation:
         self.sort_owned()
         self.domain.build_ghosts(self)
         place_elements(self.body_pos, self.body_quat, self.elem_body, self.elem_offset, self.elem_pos)
+        self._build_pairs_and_remap(key_i, key_j, hist)
+        self._ref_pos = self.elem_pos[: self.n_elem_owned].copy()
+        self.rebuilds += 1
+        self._needs_rebuild = False
+
+    def _build_pairs_and_remap(self, key_i, key_j, hist):
+        """Pair list over owned and ghost spheres (ghost–ghost pairs dropped), history remapped by key."""
         v = self.verlet
         v.build(self.elem_pos, self.elem_radius, self.elem_body, self.elem_gid,
                 self.box_lo, self.box_hi, self.periodic)
@@ -495,9 +502,6 @@ class Simulation:
         self.pair_history = new_hist
         self.pair_overlap = np.zeros(n)
         self.pair_fn = np.zeros(n)
-        self._ref_pos = self.elem_pos[:m].copy()
-        self.rebuilds += 1
-        self._needs_rebuild = False
 
     def _compute_forces(self):
         nb = self.n_bodies
@@ -670,3 +674,111 @@ class Simulation:
     def contacts(self) -> int:
         """Touching sphere pairs, counted once over all ranks."""
         return int(self.domain.sum(int(self._stats[STAT_CONTACTS])))
+
+    # ----------------------------------------------------------- checkpoint
+    def checkpoint_state(self) -> tuple[dict, dict]:
+        """(arrays, scalars) of this rank needed to continue the run bitwise on any rank count.
+
+        Arrays: owned body and element rows, the element positions of the last
+        neighbour build (they decide the next rebuild), wall-contact history, the
+        forces of the last step (the next half-kick uses them; recomputing them
+        would advance the tangential springs twice), and the history of the pairs
+        whose first element is owned (each pair once over all ranks)."""
+        n, m = self.n_bodies, self.n_elem_owned
+        v = self.verlet
+        own = v.pair_i < m
+        arrays = {"body_" + f: getattr(self, "body_" + f)[:n] for f in BODY_FIELDS}
+        arrays.update({"elem_" + f: getattr(self, "elem_" + f)[:m] for f in ELEM_FIELDS})
+        arrays["elem_ref_pos"] = self._ref_pos[:m]
+        arrays["wall_history"] = self.wall_history[:m]
+        arrays["pair_key_i"] = v.key_i[own]
+        arrays["pair_key_j"] = v.key_j[own]
+        arrays["pair_history"] = self.pair_history[own]
+        scalars = {
+            "time": self.time, "step_count": self.step_count, "dt": self.dt, "dt_fraction": self.dt_fraction,
+            "rebuilds": self.rebuilds, "next_gid": self.next_gid, "skin": self.skin,
+            "periodic": self.periodic.tolist(), "wall_shift": self.wall_shift.tolist(),
+            "wall_vel": self.wall_vel.tolist(), "wall_force": self.wall_force.tolist(),
+            "wall_active": self.wall_active.tolist(), "wall_motion_done": [bool(w.motion.done) for w in self.walls],
+            "stats": self._stats.tolist(), "ke_ref": getattr(self, "_ke_ref", None),
+            "rng": self.rng.bit_generator.state, "wall_time_s": self.wall_time_s,
+        }
+        return arrays, scalars
+
+    def restore_state(self, parts: list[dict], scalars: dict):
+        """Continue from checkpoint parts written by any number of ranks (collective).
+
+        Every rank reads all parts and keeps the bodies it owns. The first
+        neighbour build uses twice the skin, so every pair that can touch before
+        the next scheduled rebuild (decided by the restored build positions) is
+        listed; extra pairs that never touch add nothing, so sums stay bitwise."""
+        cat = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+        self.time = float(scalars["time"])
+        self.step_count = int(scalars["step_count"])
+        self.dt = float(scalars["dt"])
+        self.dt_fraction = float(scalars["dt_fraction"])
+        self.rebuilds = int(scalars["rebuilds"])
+        self.next_gid = int(scalars["next_gid"])
+        self.skin = float(scalars["skin"])
+        self.periodic = np.array(scalars["periodic"], dtype=np.bool_)
+        self.rng.bit_generator.state = scalars["rng"]
+        self.wall_time_s = float(scalars.get("wall_time_s", 0.0))
+        if scalars.get("ke_ref") is not None:
+            self._ke_ref = float(scalars["ke_ref"])
+        # replace the body store by the checkpoint's rows, in global-id order
+        order = np.argsort(cat["body_gid"], kind="stable")
+        counts = cat["body_n_elem"]
+        starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+        eorder = np.concatenate([np.arange(starts[b], starts[b] + counts[b]) for b in order]) if len(order) \
+            else np.zeros(0, np.int64)
+        for f in BODY_FIELDS:
+            setattr(self, "body_" + f, np.ascontiguousarray(cat["body_" + f][order]))
+        for f in ELEM_FIELDS:
+            setattr(self, "elem_" + f, np.ascontiguousarray(cat["elem_" + f][eorder]))
+        self.n_bodies = self.body_gid.shape[0]
+        self.n_elem_owned = self.elem_gid.shape[0]
+        self.elem_body = np.repeat(np.arange(self.n_bodies, dtype=np.int64), self.body_n_elem)
+        ref_pos = cat["elem_ref_pos"][eorder]
+        wall_hist = cat["wall_history"][eorder]
+        self._ready = False
+        self.verlet = None
+        self.pair_history = None
+        self.wall_history = None
+        self._prepare_tables()
+        self.wall_shift[:] = scalars["wall_shift"]
+        self.wall_vel[:] = scalars["wall_vel"]
+        self.wall_force[:] = scalars["wall_force"]
+        for k, w in enumerate(self.walls):
+            w.active = bool(scalars["wall_active"][k])
+            if hasattr(w.motion, "done"):
+                w.motion.done = bool(scalars["wall_motion_done"][k])
+        self.wall_active = np.array(scalars["wall_active"], dtype=np.bool_)
+        self.domain.configure(self, self.ghost_layer())
+        keep = self.domain.owns(self.wrapped(self.body_pos))
+        keep_e = keep[self.elem_body]
+        self.wall_history = wall_hist
+        self.keep_owned(keep)
+        self._ref_pos = ref_pos[keep_e]
+        gids = self.body_gid
+        kb_i = cat["pair_key_i"] // MAX_MEMBERS
+        kb_j = cat["pair_key_j"] // MAX_MEMBERS
+        rows = np.isin(kb_i, gids) | np.isin(kb_j, gids)
+        ki, kj, hist = cat["pair_key_i"][rows], cat["pair_key_j"][rows], cat["pair_history"][rows]
+        o = np.lexsort((kj, ki))
+        ki, kj, hist = ki[o], kj[o], hist[o]
+        # the restart build: no wrap, no migration; ghosts and pairs with a doubled skin
+        place_elements(self.body_pos, self.body_quat, self.elem_body, self.elem_offset, self.elem_pos)
+        skin = self.skin
+        halo = getattr(self.domain, "halo", 0.0)
+        try:
+            self.verlet.skin = 2 * skin
+            self.domain.halo = halo + skin
+            self.domain.build_ghosts(self)
+            place_elements(self.body_pos, self.body_quat, self.elem_body, self.elem_offset, self.elem_pos)
+            self._build_pairs_and_remap(ki, kj, hist)
+        finally:
+            self.verlet.skin = skin
+            self.domain.halo = halo
+        self._stats[:] = scalars["stats"]
+        self._needs_rebuild = False
+        self._forces_valid = True

@@ -184,6 +184,19 @@ class Scene:
             plan["next_time"] = sim.time + ins["batch_interval"]
             self.inserted += n
 
+    def checkpoint_state(self) -> dict:
+        """Scene-level state for a checkpoint: pending rainfall insertions and the config fingerprint."""
+        return {"fingerprint": config_fingerprint(self.cfg), "inserted": self.inserted,
+                "pending": [{"remaining": p["remaining"], "next_time": p["next_time"],
+                             "rng": p["rng"].bit_generator.state} for p in self.pending]}
+
+    def restore_state(self, state: dict):
+        self.inserted = int(state["inserted"])
+        for plan, saved in zip(self.pending, state["pending"]):
+            plan["remaining"] = int(saved["remaining"])
+            plan["next_time"] = float(saved["next_time"])
+            plan["rng"].bit_generator.state = saved["rng"]
+
     @property
     def inserting(self) -> bool:
         return any(p["remaining"] > 0 for p in self.pending)
@@ -210,11 +223,25 @@ class Progress:
         self.stream.flush()
 
 
-def run_scene(cfg: dict, out_dir: str, steps=None, until=None, comm=None, overwrite=False) -> dict:
-    """Build, validate and run a scene; write ``summary.json`` and ``config.resolved.toml`` into out_dir."""
+def config_fingerprint(cfg: dict) -> str:
+    """Hash of the physics of a resolved configuration (everything but run, output, decomposition)."""
+    import hashlib
+    physics = {k: v for k, v in cfg.items() if k not in ("run", "output", "decomposition")}
+    return hashlib.sha256(to_toml(physics).encode()).hexdigest()[:16]
+
+
+def run_scene(cfg: dict, out_dir: str, steps=None, until=None, comm=None, overwrite=False, restart=None) -> dict:
+    """Build, validate and run a scene; write ``summary.json`` and ``config.resolved.toml`` into out_dir.
+
+    ``restart``: a checkpoint (or run directory) to continue from, on any rank count.
+    Checkpoints are written every ``output.checkpoint_interval`` steps, every
+    ``output.checkpoint_minutes`` of wall time, and on SIGTERM/SIGUSR1, after
+    which the run ends with status "interrupted"."""
+    from pardem.io.checkpoint import CheckpointError, StopSignal, read_checkpoint, write_checkpoint
     rank = comm.rank if comm is not None else 0
     size = comm.size if comm is not None else 1
     run = cfg["run"]
+    out = cfg["output"]
     if steps is None and until is None:
         steps, until = run.get("steps"), run.get("until")
     if steps is None and until is None:
@@ -224,10 +251,21 @@ def run_scene(cfg: dict, out_dir: str, steps=None, until=None, comm=None, overwr
     t_wall = time.perf_counter()
     scene = Scene(cfg, comm)
     sim = scene.sim
-    scene.insert_due()
-    s = cfg["simulation"]
-    dt, frac = sim.set_time_step(dt=s.get("dt"), fraction=s.get("dt_fraction"))
-    sim.setup()          # decomposition and ghost-layer checks happen here, before any step
+    if restart is not None:
+        parts, manifest = read_checkpoint(restart)
+        if manifest["scene"].get("fingerprint") != config_fingerprint(cfg):
+            raise CheckpointError(f"--restart {restart}: the checkpoint was written for a different scene "
+                                  f"(its physics sections differ from {cfg.get('_source', 'this configuration')})")
+        sim.restore_state(parts, manifest["scalars"])
+        if hasattr(sim.domain, "_rebuilds"):
+            sim.domain._rebuilds = int(manifest["scalars"].get("domain_rebuilds", 0))
+        scene.restore_state(manifest["scene"])
+        dt, frac = sim.dt, sim.dt_fraction
+    else:
+        scene.insert_due()
+        s = cfg["simulation"]
+        dt, frac = sim.set_time_step(dt=s.get("dt"), fraction=s.get("dt_fraction"))
+        sim.setup()          # decomposition and ghost-layer checks happen here, before any step
     warnings = []
     if frac > 0.5:
         warnings.append(f"time step {dt:.3g} s is {frac:.2f} T_c (> 0.5 T_c): expect inaccurate or unstable results")
@@ -241,45 +279,71 @@ def run_scene(cfg: dict, out_dir: str, steps=None, until=None, comm=None, overwr
     n_total = sim.domain.sum(sim.n_bodies)
     if rank == 0:
         print(f"pardem: T_c = {t_c:.4g} s, dt = {dt:.4g} s ({frac:.3f} T_c), {n_total} bodies, "
-              f"{len(sim.walls)} walls, {size} rank(s), grid {tuple(sim.domain.grid)}")
+              f"{len(sim.walls)} walls, {size} rank(s), grid {tuple(sim.domain.grid)}"
+              + (f", restarted at step {sim.step_count}" if restart else ""))
     total = steps if steps is not None else int(math.ceil(until / dt - 1e-9))
     progress = Progress("run", total, enabled=(rank == 0))
     interval = run["log_interval"]
-    done = 0
+    ck_every = out.get("checkpoint_interval", 0)
+    ck_minutes = out.get("checkpoint_minutes", 0.0)
+    last_ck = time.perf_counter()
+    stop = StopSignal()
     status = "completed"
     message = ""
     try:
-        while done < total:
-            chunk = min(interval, total - done)
+        while sim.step_count < total:
+            chunk = min(interval, total - sim.step_count, 200)
+            if ck_every:
+                chunk = min(chunk, ck_every - sim.step_count % ck_every)
             if scene.inserting:
                 nxt = min(p["next_time"] for p in scene.pending if p["remaining"] > 0)
                 chunk = max(1, min(chunk, int(math.ceil((nxt - sim.time) / dt - 1e-9))))
             sim.run(steps=chunk)
-            done += chunk
             scene.insert_due()
-            contacts = sim.contacts
-            progress.update(done, sim.time, f"bodies {sim.domain.sum(sim.n_bodies)} contacts {contacts}")
+            if sim.step_count % interval < chunk or sim.step_count >= total:
+                contacts = sim.contacts
+                progress.update(sim.step_count, sim.time,
+                                f"bodies {sim.domain.sum(sim.n_bodies)} contacts {contacts}")
+            due = bool(ck_every) and sim.step_count % ck_every == 0 and sim.step_count < total
+            if ck_minutes:
+                due = due or bool(sim.domain.max(int(time.perf_counter() - last_ck > 60 * ck_minutes)))
+            signalled = stop.agreed(sim.domain)
+            if due or signalled:
+                path = write_checkpoint(scene, out_dir)
+                last_ck = time.perf_counter()
+                if rank == 0:
+                    print(f"pardem: checkpoint {path}", flush=True)
+            if signalled:
+                status = "interrupted"
+                message = f"received {stop.received or 'a signal on another rank'}; checkpoint written, " \
+                          f"continue with --restart {out_dir}"
+                if rank == 0:
+                    print(f"pardem: {message}", file=sys.stderr, flush=True)
+                break
     except InstabilityError as exc:
         status = "unstable"
         message = str(exc)
         if rank == 0:
             print(f"pardem: error: {message}", file=sys.stderr)
+    finally:
+        stop.restore()
     from pardem.measure import coordination_number, kinetic_energy
     work = sim.domain.work_per_rank(sim)
     summary = {
         "status": status, "message": message, "steps": sim.step_count, "simulated_time_s": sim.time,
         "wall_time_s": time.perf_counter() - t_wall, "ranks": size, "rebuilds": sim.rebuilds,
-        "migrations": int(sim.domain.migrations), "dt_s": dt, "dt_fraction_of_tc": frac, "critical_time_step_s": sim.critical_time_step(),
+        "migrations": int(sim.domain.migrations), "dt_s": dt, "dt_fraction_of_tc": frac,
+        "critical_time_step_s": t_c,
         "bodies": int(sim.domain.sum(sim.n_bodies)), "spheres": int(sim.domain.sum(sim.n_elem_owned)),
         "contacts": sim.contacts, "grid": list(sim.domain.grid), "bodies_per_rank": work,
         "max_over_mean_bodies": float(max(work) / (sum(work) / len(work))) if sum(work) else 1.0,
         "coordination_number": coordination_number(sim), "kinetic_energy_J": kinetic_energy(sim),
         "inserted": scene.inserted, "not_inserted": int(sum(p["remaining"] for p in scene.pending)),
         "wall_forces_N": {w.name: sim.wall_force[k].tolist() for k, w in enumerate(sim.walls)},
-        "warnings": warnings,
+        "warnings": warnings, "restarted_from": restart,
     }
     write_state_parts(sim, os.path.join(out_dir, "state"))
-    if rank == 0:
+    if rank == 0 and status != "interrupted":
         with open(os.path.join(out_dir, "summary.json"), "w") as fh:
             json.dump(summary, fh, indent=2)
     return summary

@@ -1,0 +1,171 @@
+"""Checkpoints: complete, atomic, verifiable, restartable on any rank count (issue 5).
+
+Layout (``format_version`` 1)::
+
+    RUN_DIR/checkpoints/step0000012000/
+        manifest.json      format_version, step, time, ranks, per-part size and SHA-256,
+                           the engine's scalars (time, counters, walls and their motion
+                           state, RNG state, ...) and the scene's (pending insertions)
+        rank0.npz ...      each rank's owned rows (pardem.engine.Simulation.checkpoint_state)
+
+Writing is atomic: parts and manifest go into ``step….tmp/``, are flushed and
+fsynced, then the directory is renamed; only complete checkpoints carry the
+final name, so a write that dies part-way (killed, disk full) leaves the
+previous checkpoint intact. The last ``keep`` (2) checkpoints are kept.
+Reading verifies the manifest, the version and every part's size and
+checksum before any step, and refuses a truncated or corrupted checkpoint
+with a one-line message.
+
+Slurm sends SIGUSR1 (``--signal``) or SIGTERM before a time limit:
+:class:`StopSignal` records it, the run loop agrees on it across ranks (one
+reduction), writes a checkpoint and exits cleanly.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import signal
+
+import numpy as np
+
+FORMAT_VERSION = 1
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that cannot be used (missing, truncated, corrupted, incompatible)."""
+
+
+def _sha256(path: str) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _fsync_file(path: str):
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _json_default(o):
+    if isinstance(o, np.integer):
+        return int(o)
+    if isinstance(o, np.floating):
+        return float(o)
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(type(o))
+
+
+def write_checkpoint(scene, run_dir: str, keep: int = 2) -> str:
+    """Write a checkpoint of ``scene`` (collective over the scene's ranks); returns its path."""
+    sim = scene.sim
+    dom = sim.domain
+    arrays, scalars = sim.checkpoint_state()
+    scalars["stats"] = [float(x) for x in dom.max(np.asarray(scalars["stats"], dtype=float))]
+    scalars["domain_rebuilds"] = int(getattr(dom, "_rebuilds", 0))
+    base = os.path.join(run_dir, "checkpoints")
+    final = os.path.join(base, f"step{sim.step_count:010d}")
+    tmp = final + ".tmp"
+    if dom.rank == 0:
+        os.makedirs(base, exist_ok=True)
+        if os.path.exists(tmp):
+            shutil.rmtree(tmp)
+        os.makedirs(tmp)
+    dom.allgather(None)                       # barrier: the temporary directory exists
+    part = os.path.join(tmp, f"rank{dom.rank}.npz")
+    with open(part, "wb") as fh:
+        np.savez(fh, **arrays)
+        fh.flush()
+        os.fsync(fh.fileno())
+    digests = dom.allgather((os.path.basename(part), os.path.getsize(part), _sha256(part)))
+    if dom.rank == 0:
+        manifest = {"format_version": FORMAT_VERSION, "step": sim.step_count, "time": sim.time,
+                    "ranks": dom.size, "parts": {n: {"bytes": b, "sha256": d} for n, b, d in digests},
+                    "scalars": scalars, "scene": scene.checkpoint_state()}
+        mpath = os.path.join(tmp, "manifest.json")
+        with open(mpath, "w") as fh:
+            json.dump(manifest, fh, default=_json_default)
+            fh.flush()
+            os.fsync(fh.fileno())
+        if os.path.exists(final):
+            shutil.rmtree(final)
+        os.rename(tmp, final)
+        _fsync_file(base)
+        done = sorted(d for d in os.listdir(base) if d.startswith("step") and not d.endswith(".tmp"))
+        for old in done[:-keep]:
+            shutil.rmtree(os.path.join(base, old))
+    dom.allgather(None)                       # barrier: the checkpoint is complete
+    return final
+
+
+def latest_checkpoint(path: str) -> str:
+    """The newest complete checkpoint under a run directory, its checkpoints/ folder, or ``path`` itself."""
+    if os.path.isfile(os.path.join(path, "manifest.json")):
+        return path
+    base = os.path.join(path, "checkpoints") if os.path.isdir(os.path.join(path, "checkpoints")) else path
+    if not os.path.isdir(base):
+        raise CheckpointError(f"--restart {path}: no such checkpoint or run directory")
+    done = sorted(d for d in os.listdir(base) if d.startswith("step") and not d.endswith(".tmp"))
+    if not done:
+        raise CheckpointError(f"--restart {path}: no complete checkpoint found")
+    return os.path.join(base, done[-1])
+
+
+def read_checkpoint(path: str):
+    """Validate and load a checkpoint: returns (parts, manifest). Refuses bad ones with CheckpointError."""
+    ck = latest_checkpoint(path)
+    mpath = os.path.join(ck, "manifest.json")
+    try:
+        with open(mpath) as fh:
+            manifest = json.load(fh)
+    except FileNotFoundError:
+        raise CheckpointError(f"{ck}: not a pardem checkpoint (no manifest.json)") from None
+    except json.JSONDecodeError:
+        raise CheckpointError(f"{ck}: manifest.json is corrupted (not valid JSON)") from None
+    version = manifest.get("format_version")
+    if version != FORMAT_VERSION:
+        raise CheckpointError(f"{ck}: checkpoint format version {version} is not supported "
+                              f"(this pardem reads version {FORMAT_VERSION})")
+    parts = []
+    for name, info in sorted(manifest["parts"].items(), key=lambda kv: int(kv[0][4:-4])):
+        p = os.path.join(ck, name)
+        if not os.path.isfile(p):
+            raise CheckpointError(f"{ck}: part {name} is missing")
+        if os.path.getsize(p) != info["bytes"]:
+            raise CheckpointError(f"{ck}: part {name} is truncated ({os.path.getsize(p)} of {info['bytes']} bytes)")
+        if _sha256(p) != info["sha256"]:
+            raise CheckpointError(f"{ck}: part {name} is corrupted (checksum mismatch)")
+        with np.load(p) as data:
+            parts.append({k: data[k] for k in data.files})
+    return parts, manifest
+
+
+class StopSignal:
+    """Records SIGTERM / SIGUSR1 (what Slurm sends before a time limit) for a clean checkpoint and exit."""
+
+    def __init__(self, signals=(signal.SIGTERM, signal.SIGUSR1)):
+        self.received = None
+        self._old = {}
+        for s in signals:
+            try:
+                self._old[s] = signal.signal(s, self._handle)
+            except ValueError:         # not the main thread
+                pass
+
+    def _handle(self, signum, frame):
+        self.received = signal.Signals(signum).name
+
+    def agreed(self, domain) -> bool:
+        """True on every rank when any rank received a signal (one reduction)."""
+        return bool(domain.max(1 if self.received else 0))
+
+    def restore(self):
+        for s, h in self._old.items():
+            signal.signal(s, h)
