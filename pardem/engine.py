@@ -322,6 +322,7 @@ class Simulation:
         self._drop_ghosts()
         self.keep_owned(~np.asarray(mask, dtype=bool))
         self._needs_rebuild = True
+        self._forces_valid = False
 
     def add_wall(self, wall: Wall) -> int:
         """Add a wall; returns its index (order of the wall-force arrays)."""
