@@ -321,8 +321,9 @@ class Simulation:
         """Remove the owned bodies where ``mask`` is True (e.g. discharged through an orifice)."""
         self._drop_ghosts()
         self.keep_owned(~np.asarray(mask, dtype=bool))
+        # forces stay valid: recomputing them now would advance every tangential spring twice;
+        # the next half-kick uses last step's forces (which may include a removed partner once)
         self._needs_rebuild = True
-        self._forces_valid = False
 
     def add_wall(self, wall: Wall) -> int:
         """Add a wall; returns its index (order of the wall-force arrays)."""
