@@ -321,9 +321,8 @@ class Simulation:
         """Remove the owned bodies where ``mask`` is True (e.g. discharged through an orifice)."""
         self._drop_ghosts()
         self.keep_owned(~np.asarray(mask, dtype=bool))
-        # forces stay valid: recomputing them now would advance every tangential spring twice;
-        # the next half-kick uses last step's forces (which may include a removed partner once)
         self._needs_rebuild = True
+        self._forces_valid = False
 
     def add_wall(self, wall: Wall) -> int:
         """Add a wall; returns its index (order of the wall-force arrays)."""
@@ -565,10 +564,14 @@ class Simulation:
             self.keep_owned(self.domain.owns(self.wrapped(self.body_pos[: self.n_bodies])))
         self.wall_active = np.array([wl.active for wl in self.walls], dtype=np.bool_)
         if not self._forces_valid:
+            # forces for the next half-kick after bodies were added or removed: evaluated at the
+            # current state without committing contact history (the springs advance once per step)
             angular_velocity(self.body_quat, self.body_angmom, self.body_inertia, self.body_isotropic,
                              self.body_omega, self.n_bodies)
             self._update_ghosts_or_rebuild()
+            saved = (self.pair_history.copy(), self.wall_history.copy())
             self._compute_forces()
+            self.pair_history, self.wall_history = saved
 
     def step(self, n_steps: int = 1):
         """Advance ``n_steps`` velocity-Verlet steps (SPEC §3)."""
