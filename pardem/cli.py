@@ -34,6 +34,10 @@ def _args_run(p):
     g.add_argument("--steps", type=int, help="number of time steps to run")
     g.add_argument("--until", type=float, help="simulated time to run to (s)")
     p.add_argument("--overwrite", action="store_true", help="allow writing into a directory holding a run")
+    p.add_argument("--level", type=int, metavar="K",
+                   help="uniaxial presets: run only consolidation level K from the saved fill (see --fill-only)")
+    p.add_argument("--fill-only", action="store_true",
+                   help="uniaxial presets: fill and confined loading only (saves one state per level)")
     p.add_argument("--restart", metavar="CHECKPOINT",
                    help="continue from a checkpoint (or the newest one in a run directory), on any rank count")
 
@@ -53,7 +57,19 @@ def _cmd_run(args):
 
     comm = get_comm()
     try:
-        cfg = config.load(args.config, args.overrides)
+        raw = config.load_raw(args.config, args.overrides)
+        if "uniaxial" in raw:
+            from pardem.protocols.uniaxial import run_uniaxial
+            result = run_uniaxial(raw, args.out, comm=comm, level=args.level, fill_only=args.fill_only,
+                                  overwrite=args.overwrite)
+            if comm.rank == 0:
+                ff = result.get("flow_function")
+                if ff is not None:
+                    for r in ff:
+                        print(f"pardem: sigma1 = {r['sigma1_kPa']:.1f} kPa  sigma_u = {r['sigma_u_kPa']:.2f} kPa")
+                print(f"pardem: uniaxial run done; results in {args.out}")
+            return 0
+        cfg = config.validate(raw)
         summary = run_scene(cfg, args.out, steps=args.steps, until=args.until, comm=comm,
                             overwrite=args.overwrite, restart=args.restart)
     except (ValueError, SceneError) as exc:   # ConfigError, InsertionError, SceneError: one line, no traceback
@@ -144,11 +160,47 @@ def _cmd_curve(args):
     return 0
 
 
+def _args_collect(p):
+    p.add_argument("dirs", nargs="+", help="uniaxial run directories (levels run as separate jobs)")
+    p.add_argument("--measured", help="CSV with sigma1_kPa,sigma_u_kPa[,std_kPa] to overlay on the flow function")
+
+
+def _cmd_collect(args):
+    from pardem.protocols.uniaxial import collect
+    out = collect(args.dirs, plot=True, measured=args.measured)
+    for r in out["flow_function"]:
+        print(f"sigma1 = {r['sigma1_kPa']:.1f} kPa  sigma_u = {r['sigma_u_kPa']:.2f} kPa")
+    if out["missing_levels"]:
+        import sys
+        print(f"pardem: error: levels {out['missing_levels']} have no result (failed or not run); "
+              f"the flow function in {args.dirs[0]} lacks them", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _args_inspect(p):
+    p.add_argument("file", help="snapshot file (HDF5) written by pardem.io.SnapshotWriter")
+
+
+def _cmd_inspect(args):
+    from pardem.comm import SerialComm
+    from pardem.io.reader import describe
+
+    try:
+        text = describe(args.file)
+    except (OSError, ValueError, KeyError) as exc:
+        return _user_error(f"{args.file}: {exc}" if args.file not in str(exc) else exc, SerialComm())
+    print(text)
+    return 0
+
+
 # name -> (handler, one-line help, add_arguments or None)
 COMMANDS = {
     "info": (_cmd_info, "print versions, MPI library, parallel HDF5 status, ranks", _args_info),
     "run": (_cmd_run, "run a scene TOML file", _args_run),
+    "collect": (_cmd_collect, "gather uniaxial levels run as separate jobs into one flow function", _args_collect),
     "curve": (_cmd_curve, "drive one contact through an overlap history (calibration)", _args_curve),
+    "inspect": (_cmd_inspect, "list the snapshots, series and attributes of a snapshot file", _args_inspect),
 }
 
 

@@ -103,7 +103,7 @@ DECOMPOSITION = {"grid": ("int3", None), "balance_every": ("int", 10)}
 OUTPUT = {"checkpoint_interval": ("int", 0), "checkpoint_minutes": ("num", 0.0), "snapshot_interval": ("int", 0),
           "contacts": ("bool", False)}
 RUN = {"steps": ("int", None), "until": ("num", None), "log_interval": ("int", 1000)}
-TOP = {"simulation": "table", "domain": "table", "materials": "table", "contacts": "list", "species": "table",
+TOP = {"uniaxial": "table", "simulation": "table", "domain": "table", "materials": "table", "contacts": "list", "species": "table",
        "walls": "list", "bodies": "list", "insert": "list", "run": "table", "decomposition": "table",
        "output": "table"}
 
@@ -369,8 +369,8 @@ def apply_overrides(raw: dict, overrides: list[str]) -> dict:
     return raw
 
 
-def load(path, overrides=None) -> dict:
-    """Read, override and validate a TOML scene file; returns the resolved configuration."""
+def load_raw(path, overrides=None) -> dict:
+    """Read a TOML file and apply ``--set`` overrides (not yet validated)."""
     try:
         with open(path, "rb") as fh:
             raw = tomllib.load(fh)
@@ -378,7 +378,12 @@ def load(path, overrides=None) -> dict:
         raise ConfigError(f"{path}: no such configuration file") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML ({exc})") from None
-    return validate(apply_overrides(raw, overrides))
+    return apply_overrides(raw, overrides)
+
+
+def load(path, overrides=None) -> dict:
+    """Read, override and validate a TOML scene file; returns the resolved configuration."""
+    return validate(load_raw(path, overrides))
 
 
 def to_toml(cfg: dict) -> str:

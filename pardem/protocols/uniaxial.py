@@ -1,0 +1,456 @@
+"""The extended uniaxial tester (SPEC §6.1): fill, confined compression, unloading,
+demoulding, unconfined compression, and the flow function.
+
+A preset is a scene file whose ``[uniaxial]`` table replaces ``[domain]``,
+``[[walls]]`` and ``[[insert]]``: the protocol builds the mould (inside of a
+cylinder), the bottom and top platens (finite planes) and the rainfall
+region from the mould diameter and the particle count.
+
+Stages (pardem.protocols.stages): ``fill`` (rain, settle until KE/PE <
+``settle_ke_pe`` with constant Z) → ``confined`` (top platen down at
+``confined_speed``; the state is checkpointed each time the top-platen stress
+reaches a consolidation level) → for every level, branched from its saved
+state: ``unloading`` (up at the same speed until the platen leaves the
+sample) → ``relax`` (mould removed, ``relax_time``) → ``unconfined`` (down at
+``unconfined_speed`` until well past the peak). σ_u is the peak axial stress.
+
+Levels can run in one job or as separate jobs (``--level K`` after a
+``--fill-only`` run) and be gathered with ``pardem collect``.
+"""
+from __future__ import annotations
+
+import copy
+import json
+import math
+import os
+import sys
+import time
+
+import numpy as np
+
+from pardem.config import ConfigError, _check_table, _positive, validate
+from pardem.measure import SettleMonitor, coordination_number, kinetic_energy, potential_energy
+from pardem.protocols.stages import SeriesRecorder, Stage, StageProgress, ensure_dir, run_stage
+from pardem.walls.walls import ConstantVelocity, Fixed
+
+UNIAXIAL = {
+    "species": ("str", None), "count": ("int", None), "mould_diameter": ("num", None),
+    "fill_height": ("num", None), "platen_material": ("str", None), "mould_material": ("str", None),
+    "confined_speed": ("num", 5e-3), "unconfined_speed": ("num", 2e-3), "levels_kPa": ("levels", None),
+    "settle_ke_pe": ("num", 1e-5), "settle_z_tolerance": ("num", 0.05), "settle_max_time": ("num", 1.0),
+    "relax_time": ("num", 0.1), "stage_max_time": ("num", 5.0), "unconfined_max_strain": ("num", 0.08),
+    "peak_drop": ("num", 0.25), "measure_interval": ("int", 500), "measured_data": ("str", None),
+    "fill_stress_kPa": ("num", 0.3),
+}
+REQUIRED = ("species", "count", "mould_diameter", "platen_material", "mould_material", "levels_kPa")
+
+
+def _schema():
+    from pardem import config
+    if "levels" not in config._T:
+        config._T["levels"] = (lambda v: isinstance(v, list) and len(v) >= 1 and all(
+            isinstance(x, (int, float)) and not isinstance(x, bool) and x > 0 for x in v),
+            "a non-empty list of positive stresses (kPa)")
+    return {k: v for k, v in UNIAXIAL.items()}
+
+
+def expand(raw: dict) -> tuple[dict, dict]:
+    """Validate ``[uniaxial]`` and build the full scene (domain, walls, rainfall) around it.
+
+    Returns (resolved scene config, resolved uniaxial table). Refuses a mould
+    smaller than five particle diameters and a fill that cannot fit."""
+    raw = copy.deepcopy(raw)
+    uni = _check_table(raw.pop("uniaxial"), _schema(), "uniaxial")
+    for key in REQUIRED:
+        if key not in uni:
+            raise ConfigError(f"uniaxial.{key}: required value missing")
+    for key in ("domain", "walls", "insert", "bodies"):
+        if key in raw:
+            raise ConfigError(f"{key}: not allowed in a uniaxial preset (the protocol builds the mould, "
+                              f"platens and fill from [uniaxial])")
+    for key in ("mould_diameter", "confined_speed", "unconfined_speed", "settle_ke_pe", "settle_max_time",
+                "relax_time", "stage_max_time", "unconfined_max_strain", "peak_drop", "fill_stress_kPa"):
+        _positive(uni.get(key), f"uniaxial.{key}")
+    _positive(uni["count"], "uniaxial.count")
+    _positive(uni.get("fill_height"), "uniaxial.fill_height")
+    uni["levels_kPa"] = sorted(float(x) for x in uni["levels_kPa"])
+    species = raw.get("species", {})
+    if uni["species"] not in species:
+        raise ConfigError(f"uniaxial.species: unknown species '{uni['species']}'")
+    for key in ("platen_material", "mould_material"):
+        if uni[key] not in raw.get("materials", {}):
+            raise ConfigError(f"uniaxial.{key}: unknown material '{uni[key]}'")
+    sp = species[uni["species"]]
+    if sp.get("shape") == "paired":
+        d = float(sp["diameter"])
+        length, volume = 1.5 * d, 0.88358 * d**3
+    elif sp.get("shape") == "sphere":
+        d = 2.0 * float(sp["radius"])
+        length, volume = d, math.pi / 6 * d**3
+    else:
+        raise ConfigError("uniaxial.species: the uniaxial protocol takes sphere or paired species")
+    R = 0.5 * uni["mould_diameter"]
+    if uni["mould_diameter"] < 5 * length:
+        raise ConfigError(f"uniaxial.mould_diameter: {uni['mould_diameter']:.4g} m is smaller than five particle "
+                          f"lengths ({5 * length:.4g} m); the sample would not be a bulk")
+    area = math.pi * (R - 0.5 * length) ** 2
+    solid = uni["count"] * volume
+    fill_h = uni.get("fill_height") or solid / (0.30 * area)
+    if solid / (area * fill_h) > 0.40:
+        raise ConfigError(f"uniaxial.count: {uni['count']} particles cannot be rained into the mould "
+                          f"(solid fraction {solid / (area * fill_h):.2f} of the fill region > 0.40); "
+                          f"raise uniaxial.fill_height or the mould diameter, or lower the count")
+    uni["fill_height"] = fill_h
+    uni["particle_diameter"] = d
+    top = fill_h + 2 * length
+    raw["domain"] = {"lo": [-1.05 * R, -1.05 * R, -length], "hi": [1.05 * R, 1.05 * R, top + 2 * length],
+                     "periodic": [False, False, False]}
+    pm, mm = uni["platen_material"], uni["mould_material"]
+    raw["walls"] = [
+        {"name": "bottom_platen", "type": "plane", "material": pm, "point": [0.0, 0.0, 0.0],
+         "normal": [0.0, 0.0, 1.0]},
+        {"name": "top_platen", "type": "plane", "material": pm, "point": [0.0, 0.0, top],
+         "normal": [0.0, 0.0, -1.0]},
+        {"name": "mould", "type": "cylinder", "material": mm, "point": [0.0, 0.0, 0.0], "axis": [0.0, 0.0, 1.0],
+         "radius": R, "h_range": [-length, top + 2 * length]},
+    ]
+    raw["insert"] = [{"species": uni["species"], "count": uni["count"],
+                      "region": {"kind": "cylinder", "center": [0.0, 0.0], "radius": R,
+                                 "z": [0.5 * length, 0.5 * length + fill_h]}}]
+    raw.setdefault("run", {})
+    cfg = validate(raw)
+    return cfg, uni
+
+
+class UniaxialTest:
+    """State of one uniaxial run: the scene, wall indices, measurement context."""
+
+    def __init__(self, cfg, uni, comm=None):
+        from pardem.scene import Scene
+        self.cfg = cfg
+        self.uni = uni
+        self.scene = Scene(cfg, comm)
+        self.sim = self.scene.sim
+        self.i_top = self.sim.wall_index("top_platen")
+        self.i_bottom = self.sim.wall_index("bottom_platen")
+        self.area = math.pi * (0.5 * uni["mould_diameter"]) ** 2
+        self.density = cfg["materials"][cfg["species"][uni["species"]]["material"]]["density"]
+        self.h0 = None
+        self.first_contact_h = None
+        self.peak = None
+
+    # -------------------------------------------------------------- geometry
+    def platen_z(self) -> float:
+        w = self.sim.walls[self.i_top]
+        return float(w.point[2] + self.sim.wall_shift[self.i_top, 2])
+
+    def solid_volume(self) -> float:
+        return self.sim.domain.exact_sum(self.sim.body_volume[: self.sim.n_bodies])
+
+    def bed_top(self) -> float:
+        sim = self.sim
+        m = sim.n_elem_owned
+        local = float(np.max(sim.elem_pos[:m, 2] + sim.elem_radius[:m])) if m else -math.inf
+        return sim.domain.max(local)
+
+    def measure(self, _ctx=None) -> dict:
+        """SPEC §5 measurements at this step (collective)."""
+        sim = self.sim
+        top = float(sim.wall_force[self.i_top, 2])
+        bottom = float(-sim.wall_force[self.i_bottom, 2])
+        h = self.platen_z()
+        sigma = top / self.area
+        ref = self.first_contact_h       # ε_a = (H0 − H)/H0 from the platen's first contact (SPEC §5)
+        strain = (ref - h) / ref if ref else 0.0
+        vs = self.solid_volume()
+        ke = kinetic_energy(sim)
+        pe = potential_energy(sim, datum=np.zeros(3))
+        v = abs(float(sim.wall_vel[self.i_top, 2])) if len(sim.walls) else 0.0
+        d = self.uni["particle_diameter"]
+        touching = int(sim.domain.sum(int(sim.wall_contacts[self.i_top])))
+        # I = γ̇ d / √(P/ρ) (SPEC §3), only while the platen loads the sample
+        inertial = (v / h) * d / math.sqrt(sigma / self.density) if (h > 0 and sigma > 0 and touching) else 0.0
+        v_ = sim.verlet
+        own = (v_.pair_i < sim.n_elem_owned) & (sim.pair_fn < 0)
+        tens_n = int(sim.domain.sum(int(own.sum())))
+        tens_f = sim.domain.exact_sum(-sim.pair_fn[own]) if v_ is not None else 0.0
+        return {"time": sim.time, "step": sim.step_count, "sigma_top_kPa": sigma / 1e3,
+                "sigma_bottom_kPa": bottom / self.area / 1e3, "strain": strain, "height_mm": h * 1e3,
+                "porosity": 1.0 - vs / (self.area * h) if h > 0 else float("nan"),
+                "Z": coordination_number(sim), "Z_no_rattlers": coordination_number(sim, exclude_rattlers=True),
+                "ke_pe": ke / pe if pe > 0 else float("inf"), "inertial_number": inertial,
+                "f_at_N": tens_f / tens_n if tens_n else 0.0, "tensile_contacts": tens_n,
+                "top_contacts": touching}
+
+    def sigma_top(self) -> float:
+        return float(self.sim.wall_force[self.i_top, 2]) / self.area
+
+    def top_touching(self) -> int:
+        return int(self.sim.domain.sum(int(self.sim.wall_contacts[self.i_top])))
+
+    def set_top_motion(self, motion):
+        self.sim.walls[self.i_top].motion = motion
+
+
+def _describe(m: dict) -> str:
+    return (f"σ_top {m['sigma_top_kPa']:8.3f} kPa  ε {m['strain']:.4f}  η {m['porosity']:.3f}  "
+            f"Z {m['Z']:.2f}  KE/PE {m['ke_pe']:.2e}")
+
+
+def _warn_inertial(recorder, stage, rank):
+    rows = [r for r in recorder.stage_rows(stage) if r["sigma_top_kPa"] > 0.05 * max(
+        [q["sigma_top_kPa"] for q in recorder.stage_rows(stage)] + [0.0])]
+    worst = max((r["inertial_number"] for r in rows), default=0.0)
+    if worst > 1e-3 and rank == 0:
+        print(f"pardem: warning: stage '{stage}' reached inertial number {worst:.2e} > 1e-3: not quasi-static "
+              f"(SPEC §3); lower the platen speed or the density scaling", file=sys.stderr)
+    return worst
+
+
+def run_fill_and_loading(test: UniaxialTest, out_dir: str, recorder: SeriesRecorder, progress: StageProgress):
+    """Fill, settle, confined loading with a checkpoint at every consolidation level."""
+    from pardem.io.checkpoint import write_checkpoint
+    sim, uni = test.sim, test.uni
+    test.scene.insert_due()
+    s = test.cfg["simulation"]
+    sim.set_time_step(dt=s.get("dt"), fraction=s.get("dt_fraction"))
+    sim.setup()
+    interval = uni["measure_interval"]
+    settle = SettleMonitor(uni["settle_ke_pe"], window=5, z_tolerance=uni["settle_z_tolerance"],
+                           datum=np.zeros(3))
+    start = {}
+
+    def settled(_):
+        ok = settle.update(sim)
+        if math.isfinite(settle.ke_pe):
+            start["ratio"] = max(start.get("ratio", 0.0), settle.ke_pe)
+        return ok
+
+    def settle_progress(_):
+        r0, r = start.get("ratio", 1.0), settle.ke_pe
+        if not (r0 > 0 and r > 0 and math.isfinite(r0) and math.isfinite(r)):
+            return 0.0
+        return (math.log10(r0) - math.log10(r)) / max(1e-9, math.log10(r0) - math.log10(uni["settle_ke_pe"]))
+
+    results = [run_stage(test, Stage("fill", settled, uni["settle_max_time"], progress=settle_progress,
+                                     check_interval=200, record_interval=interval),
+                         test.measure, recorder, progress, _describe)]
+    # bring the top platen down to just above the bed, then compress
+    gap = 0.2 * test.uni["particle_diameter"]
+    sim.wall_shift[test.i_top, 2] = test.bed_top() + gap - sim.walls[test.i_top].point[2]
+    test.h0 = test.platen_z()
+    test.first_contact_h = None
+    levels = uni["levels_kPa"]
+    v = uni["confined_speed"]
+    fill = {}
+
+    def enter(_):
+        test.set_top_motion(ConstantVelocity((0.0, 0.0, -v)))
+
+    saved = []
+    for k, level in enumerate(levels):
+        def reached(_, level=level):
+            if test.first_contact_h is None and test.top_touching():
+                test.first_contact_h = test.platen_z()
+            sig = test.sigma_top() / 1e3
+            if "porosity" not in fill and sig >= uni["fill_stress_kPa"]:
+                fill["porosity"] = test.measure()["porosity"]
+            return sig >= level
+
+        def prog(_, level=level):
+            return test.sigma_top() / 1e3 / level
+
+        res = run_stage(test, Stage(f"confined_{k}", reached, uni["stage_max_time"], enter=enter if k == 0 else None,
+                                    progress=prog, check_interval=50, record_interval=interval),
+                        test.measure, recorder, progress, _describe)
+        results.append(res)
+        if res.reason != "condition":
+            break
+        path = write_checkpoint(test.scene, os.path.join(out_dir, "levels", f"level_{k}"), keep=1)
+        saved.append({"level": k, "sigma1_target_kPa": level, "sigma1_kPa": test.sigma_top() / 1e3,
+                      "strain_at_sigma1": test.measure()["strain"], "checkpoint": path,
+                      "h_first_contact": test.first_contact_h})
+    return results, saved, fill.get("porosity", float("nan"))
+
+
+def run_level(cfg, uni, comm, out_dir: str, level: dict, progress: StageProgress) -> dict:
+    """Unloading, demoulding, relaxation and unconfined compression of one level, from its checkpoint."""
+    from pardem.io.checkpoint import read_checkpoint
+    test = UniaxialTest(cfg, uni, comm)
+    sim = test.sim
+    parts, manifest = read_checkpoint(level["checkpoint"])
+    sim.restore_state(parts, manifest["scalars"])
+    test.scene.restore_state(manifest["scene"])
+    test.first_contact_h = level["h_first_contact"]
+    recorder = SeriesRecorder()
+    interval = uni["measure_interval"]
+    v = uni["confined_speed"]
+    k = level["level"]
+
+    def left(_):
+        return test.top_touching() == 0 and test.sigma_top() <= 1e-3 * level["sigma1_kPa"] * 1e3
+
+    results = [run_stage(test, Stage("unloading", left, uni["stage_max_time"],
+                                     enter=lambda _: test.set_top_motion(ConstantVelocity((0.0, 0.0, v))),
+                                     progress=lambda _: 1 - test.sigma_top() / 1e3 / level["sigma1_kPa"],
+                                     check_interval=50, record_interval=interval),
+                         test.measure, recorder, progress, _describe)]
+    after = test.measure()
+    residual_strain = after["strain"]
+    t_relax = {}
+
+    def relax_enter(_):
+        test.set_top_motion(Fixed())
+        sim.wall_vel[test.i_top] = 0.0
+        sim.set_wall_active("mould", False)
+        t_relax["t0"] = sim.time
+
+    results.append(run_stage(test, Stage("relax", lambda _: sim.time - t_relax["t0"] >= uni["relax_time"],
+                                         uni["relax_time"] * 1.01 + 1e-12, enter=relax_enter,
+                                         progress=lambda _: (sim.time - t_relax["t0"]) / uni["relax_time"],
+                                         check_interval=200, record_interval=interval),
+                             test.measure, recorder, progress, _describe))
+    # unconfined: strain counted from first contact of the platen with the free sample
+    test.first_contact_h = None
+    test.h0 = test.platen_z()
+    peak = {"sigma": 0.0}
+
+    def past_peak(_):
+        if test.first_contact_h is None:
+            if test.top_touching():
+                test.first_contact_h = test.platen_z()
+            return False
+        m = test.measure()
+        if m["sigma_top_kPa"] > peak["sigma"]:
+            peak.update(sigma=m["sigma_top_kPa"], strain=m["strain"], Z=m["Z"], f_at=m["f_at_N"],
+                        Z_nr=m["Z_no_rattlers"])
+        if m["strain"] >= uni["unconfined_max_strain"]:
+            return True
+        return (peak["sigma"] > 0 and m["sigma_top_kPa"] < (1 - uni["peak_drop"]) * peak["sigma"]
+                and m["strain"] > peak["strain"] + 0.005)
+
+    results.append(run_stage(test, Stage("unconfined", past_peak, uni["stage_max_time"],
+                                         enter=lambda _: test.set_top_motion(
+                                             ConstantVelocity((0.0, 0.0, -uni["unconfined_speed"]))),
+                                         progress=lambda _: (test.measure()["strain"] / uni["unconfined_max_strain"]
+                                                             if test.first_contact_h else 0.0),
+                                         check_interval=100, record_interval=max(1, interval // 2)),
+                             test.measure, recorder, progress, _describe))
+    d = uni["particle_diameter"]
+    eta_c = after["porosity"]
+    f_at = peak.get("f_at", 0.0)
+    result = {
+        "level": k, "sigma1_target_kPa": level["sigma1_target_kPa"], "sigma1_kPa": level["sigma1_kPa"],
+        "sigma_u_kPa": peak["sigma"], "porosity_after_unloading": eta_c,
+        "coordination_at_peak": peak.get("Z", float("nan")), "strain_at_peak": peak.get("strain", float("nan")),
+        "mean_tensile_force_at_peak_N": f_at,
+        "normalised_strength": peak["sigma"] * 1e3 * d**2 / f_at if f_at > 0 else float("nan"),
+        "Z_times_solid_fraction": peak.get("Z", float("nan")) * (1 - eta_c),
+        "bulk_plasticity": residual_strain / level["strain_at_sigma1"] if level["strain_at_sigma1"] else float("nan"),
+        "max_inertial_number_unconfined": _warn_inertial(recorder, "unconfined", sim.domain.rank),
+        "stages": [r.__dict__ for r in results],
+        "messages": [r.message for r in results if r.message],
+    }
+    if sim.domain.rank == 0:
+        ldir = os.path.join(out_dir, f"level_{k}")
+        ensure_dir(ldir)
+        recorder.write_csv(os.path.join(ldir, "series.csv"))
+        with open(os.path.join(ldir, "result.json"), "w") as fh:
+            json.dump(result, fh, indent=2)
+        for msg in result["messages"]:
+            print(f"pardem: warning: level {k}: {msg}", file=sys.stderr)
+    return result
+
+
+def collect(out_dirs, plot=True, measured=None) -> dict:
+    """Gather level results (``level_*/result.json``) into the flow function; write CSV, JSON and plots."""
+    levels, fill, base = [], {}, out_dirs[0]
+    for d in out_dirs:
+        info_path = os.path.join(d, "fill.json")
+        if os.path.exists(info_path):
+            with open(info_path) as fh:
+                fill = json.load(fh)
+        for name in sorted(os.listdir(d)):
+            p = os.path.join(d, name, "result.json")
+            if name.startswith("level_") and os.path.exists(p):
+                with open(p) as fh:
+                    levels.append(json.load(fh))
+    expected = fill.get("levels", [])
+    found = {r["level"] for r in levels}
+    missing = [k for k in range(len(expected)) if k not in found]
+    levels.sort(key=lambda r: r["sigma1_kPa"])
+    ff = [{k: r[k] for k in ("sigma1_kPa", "sigma_u_kPa", "porosity_after_unloading", "coordination_at_peak",
+                             "strain_at_peak")} for r in levels]
+    out = {"flow_function": ff, "fill_porosity": fill.get("fill_porosity", float("nan")),
+           "missing_levels": missing, "levels": levels}
+    with open(os.path.join(base, "flow_function.csv"), "w") as fh:
+        fh.write("sigma1_kPa,sigma_u_kPa,porosity_after_unloading,coordination_at_peak,strain_at_peak\n")
+        for r in ff:
+            fh.write(",".join(f"{r[k]:.6g}" for k in r) + "\n")
+    if plot:
+        from pardem.protocols.uniaxial_plots import plot_all
+        plot_all(base, out_dirs, levels, measured)
+    return out
+
+
+def run_uniaxial(raw: dict, out_dir: str, comm=None, level=None, fill_only=False, overwrite=False) -> dict:
+    """``pardem run PRESET``: the whole flow function, or only the fill (``fill_only``) or one level."""
+    cfg, uni = expand(raw)
+    rank = comm.rank if comm is not None else 0
+    size = comm.size if comm is not None else 1
+    progress = StageProgress(enabled=(rank == 0))
+    t0 = time.perf_counter()
+    summary_path = os.path.join(out_dir, "summary.json")
+    if level is None and os.path.exists(summary_path) and not overwrite:
+        raise ConfigError(f"--out {out_dir}: already holds a run (summary.json); use --overwrite or a new directory")
+    if rank == 0:
+        ensure_dir(out_dir)
+        from pardem.config import to_toml
+        with open(os.path.join(out_dir, "config.resolved.toml"), "w") as fh:
+            fh.write(to_toml(cfg) + "\n[uniaxial]\n" + "\n".join(
+                f"{k} = {json.dumps(v)}" for k, v in uni.items()) + "\n")
+    fill_path = os.path.join(out_dir, "fill.json")
+    if level is None:
+        test = UniaxialTest(cfg, uni, comm)
+        recorder = SeriesRecorder()
+        results, saved, fill_porosity = run_fill_and_loading(test, out_dir, recorder, progress)
+        fill = {"levels": uni["levels_kPa"], "saved": saved, "fill_porosity": fill_porosity,
+                "stages": [r.__dict__ for r in results], "ranks": size, "dt_s": test.sim.dt,
+                "dt_fraction_of_tc": test.sim.dt_fraction, "bodies": int(test.sim.domain.sum(test.sim.n_bodies)),
+                "wall_time_s": time.perf_counter() - t0,
+                "messages": [r.message for r in results if r.message]}
+        if len(saved) < len(uni["levels_kPa"]) and rank == 0:
+            missed = uni["levels_kPa"][len(saved):]
+            print(f"pardem: warning: confined loading did not reach {missed} kPa "
+                  f"({results[-1].message or 'platen stopped'}); those levels are skipped", file=sys.stderr)
+        if rank == 0:
+            recorder.write_csv(os.path.join(out_dir, "loading_series.csv"))
+            with open(fill_path, "w") as fh:
+                json.dump(fill, fh, indent=2)
+        if fill_only:
+            return fill
+        todo = saved
+    else:
+        if not os.path.exists(fill_path):
+            raise ConfigError(f"--level {level}: {out_dir} holds no fill; run the fill first "
+                              f"(pardem run PRESET --out {out_dir} --fill-only)")
+        with open(fill_path) as fh:
+            fill = json.load(fh)
+        todo = [s for s in fill["saved"] if s["level"] == level]
+        if not todo:
+            raise ConfigError(f"--level {level}: no saved state for that level in {out_dir} "
+                              f"(levels saved: {[s['level'] for s in fill['saved']]})")
+    for lv in todo:
+        run_level(cfg, uni, comm, out_dir, lv, progress)
+    if level is not None:
+        return {"level": level}
+    out = collect([out_dir], plot=(rank == 0), measured=uni.get("measured_data")) if rank == 0 else {}
+    summary = {"flow_function": out.get("flow_function", []), "fill_porosity": fill["fill_porosity"],
+               "wall_time_s": time.perf_counter() - t0, "ranks": size, "bodies": fill["bodies"],
+               "missing_levels": out.get("missing_levels", []), "levels": out.get("levels", []),
+               "dt_s": fill["dt_s"], "dt_fraction_of_tc": fill["dt_fraction_of_tc"],
+               "fill_stages": fill["stages"]}
+    if rank == 0:
+        with open(summary_path, "w") as fh:
+            json.dump(summary, fh, indent=2)
+    return summary

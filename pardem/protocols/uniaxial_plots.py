@@ -1,0 +1,117 @@
+"""Plots of a uniaxial flow-function run (PNG in DIR/plots/), SPEC §6.1 results."""
+from __future__ import annotations
+
+import csv
+import os
+
+import numpy as np
+
+
+def _read_csv(path):
+    if not os.path.exists(path):
+        return []
+    with open(path) as fh:
+        rows = list(csv.DictReader(fh))
+    out = []
+    for r in rows:
+        out.append({k: (v if k == "stage" else float(v)) for k, v in r.items() if v != ""})
+    return out
+
+
+def _col(rows, key):
+    return np.array([r[key] for r in rows])
+
+
+def plot_all(base, dirs, levels, measured=None):
+    """Write the six standard plots for the runs in ``dirs`` into ``base/plots``."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    pdir = os.path.join(base, "plots")
+    os.makedirs(pdir, exist_ok=True)
+    loading = []
+    for d in dirs:
+        loading += [r for r in _read_csv(os.path.join(d, "loading_series.csv")) if r["stage"].startswith("confined")]
+    series = {}
+    for d in dirs:
+        for name in sorted(os.listdir(d)):
+            p = os.path.join(d, name, "series.csv")
+            if name.startswith("level_") and os.path.exists(p):
+                series[int(name.split("_")[1])] = _read_csv(p)
+
+    fig, ax = plt.subplots(figsize=(6, 4.2))
+    if loading:
+        ax.plot(_col(loading, "strain"), _col(loading, "sigma_top_kPa"), "k-", lw=1.2, label="loading")
+    for k, rows in sorted(series.items()):
+        un = [r for r in rows if r["stage"] == "unloading"]
+        if un:
+            ax.plot(_col(un, "strain"), _col(un, "sigma_top_kPa"), "--", lw=1, label=f"unloading, level {k}")
+    ax.set_xlabel("axial strain ε_a (-)")
+    ax.set_ylabel("axial stress σ_a (kPa)")
+    ax.set_title("Confined compression")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(os.path.join(pdir, "confined_stress_strain.png"), dpi=110)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(6, 4.2))
+    if loading:
+        ax.plot(_col(loading, "sigma_top_kPa"), _col(loading, "porosity"), "b-")
+    ax.set_xlabel("axial stress σ_a (kPa)")
+    ax.set_ylabel("porosity η (-)")
+    ax.set_title("Porosity during confined loading")
+    fig.tight_layout()
+    fig.savefig(os.path.join(pdir, "porosity_stress.png"), dpi=110)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(6, 4.2))
+    fig2, ax2 = plt.subplots(figsize=(6, 4.2))
+    for k, rows in sorted(series.items()):
+        uc = [r for r in rows if r["stage"] == "unconfined" and r["strain"] > 0]
+        if uc:
+            sig1 = next((lv["sigma1_kPa"] for lv in levels if lv["level"] == k), float("nan"))
+            ax.plot(_col(uc, "strain"), _col(uc, "sigma_top_kPa"), "-", label=f"σ1 = {sig1:.0f} kPa")
+            ax2.plot(_col(uc, "strain"), _col(uc, "Z"), "-", label=f"σ1 = {sig1:.0f} kPa")
+    ax.set_xlabel("axial strain ε_a (-)")
+    ax.set_ylabel("axial stress σ_a (kPa)")
+    ax.set_title("Unconfined compression")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(os.path.join(pdir, "unconfined_stress_strain.png"), dpi=110)
+    ax2.set_xlabel("axial strain ε_a (-)")
+    ax2.set_ylabel("coordination number Z (-)")
+    ax2.set_title("Coordination number during unconfined loading")
+    ax2.legend(fontsize=7)
+    fig2.tight_layout()
+    fig2.savefig(os.path.join(pdir, "unconfined_coordination.png"), dpi=110)
+    plt.close(fig)
+    plt.close(fig2)
+
+    fig, ax = plt.subplots(figsize=(6, 4.2))
+    if levels:
+        ax.plot([lv["sigma1_kPa"] for lv in levels], [lv["sigma_u_kPa"] for lv in levels], "o-", label="pardem")
+    if measured and os.path.exists(measured):
+        data = np.genfromtxt(measured, delimiter=",", names=True)
+        yerr = data["std_kPa"] if "std_kPa" in data.dtype.names else None
+        ax.errorbar(data["sigma1_kPa"], data["sigma_u_kPa"], yerr=yerr, fmt="s", color="0.3", label="measured")
+    ax.set_xlabel("consolidation stress σ1 (kPa)")
+    ax.set_ylabel("unconfined strength σ_u (kPa)")
+    ax.set_title("Flow function")
+    ax.set_xlim(left=0)
+    ax.set_ylim(bottom=0)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(os.path.join(pdir, "flow_function.png"), dpi=110)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(6, 4.2))
+    pts = [(lv["Z_times_solid_fraction"], lv["normalised_strength"]) for lv in levels
+           if np.isfinite(lv.get("normalised_strength", np.nan))]
+    if pts:
+        ax.plot([p[0] for p in pts], [p[1] for p in pts], "o")
+    ax.set_xlabel("Z (1 − η_c) (-)")
+    ax.set_ylabel("σ_u d² / f_at (-)")
+    ax.set_title("Normalised strength")
+    fig.tight_layout()
+    fig.savefig(os.path.join(pdir, "normalised_strength.png"), dpi=110)
+    plt.close(fig)
