@@ -107,12 +107,15 @@ def kinetic_energy(sim) -> float:
     return 0.5 * float(np.einsum("i,ij,ij->", sim.body_mass[:n], sim.body_vel[:n], sim.body_vel[:n]))
 
 
-def build_sim(pos, diam, vel, omega, box, row, skin, z_top, top_wall=True, gravity=(0.0, 0.0, -1.0)):
-    """A Simulation of spheres (centres ``pos``, diameters ``diam``) on a floor, optional top wall."""
+def build_sim(pos, diam, vel, omega, box, row, skin, z_top, top_wall=True, gravity=(0.0, 0.0, -1.0),
+              domain=None, density=DENSITY):
+    """A Simulation of spheres (centres ``pos``, diameters ``diam``) on a floor, optional top wall.
+
+    ``domain``: a decomposition (default serial; ``MPIDomain`` under mpirun)."""
     sim = Simulation(box_lo=(0.0, 0.0, -1.0), box_hi=(box, box, z_top + 1.0),
-                     periodic=(True, True, False), gravity=gravity, skin=skin)
-    sim.add_material("grain", DENSITY)
-    sim.add_material("steel", DENSITY)
+                     periodic=(True, True, False), gravity=gravity, skin=skin, domain=domain)
+    sim.add_material("grain", density)
+    sim.add_material("steel", density)
     sim.set_contact("grain", "grain", row)
     sim.set_contact("grain", "steel", row)
     tmpl = sphere_template(0.5, "unit_sphere")
