@@ -1,0 +1,87 @@
+"""XDMF 3 sidecar of a snapshot file, for ParaView (File > Open ``run.xdmf``, Xdmf3 reader).
+
+One Domain with up to two grids, each a Temporal collection of Uniform
+``Polyvertex`` grids (one per snapshot, ``<Time Value=...>``):
+
+* ``bodies``: Geometry XYZ = ``/snapshots/<i>/position``; attributes radius,
+  id, template (Scalar), velocity, angular_velocity, force (Vector);
+* ``clump_spheres`` (only when some snapshot has clumps): Geometry XYZ =
+  ``/snapshots/<i>/spheres/position``; attributes radius, body_id, id.
+
+Heavy data stay in the HDF5 file, referenced as ``<file>.h5:/path`` relative
+to the sidecar (same directory). Snapshots with no rows are left out of that
+grid's collection (a zero-point grid upsets readers). Render the points as
+spheres with the Point Gaussian representation (Scale Array: radius, Gaussian
+radius 1) or a Glyph filter (scale by radius, factor 2).
+"""
+from __future__ import annotations
+
+import os
+import xml.etree.ElementTree as ET
+
+import numpy as np
+
+from pardem.io.snapshot import BODY_DATASETS, SPHERE_DATASETS
+
+BODY_ATTRIBUTES = (("radius", "Scalar"), ("id", "Scalar"), ("template", "Scalar"),
+                   ("velocity", "Vector"), ("angular_velocity", "Vector"), ("force", "Vector"))
+SPHERE_ATTRIBUTES = (("radius", "Scalar"), ("body_id", "Scalar"), ("id", "Scalar"))
+
+
+def _number_type(dtype):
+    dt = np.dtype(dtype)
+    kind = {"f": "Float", "i": "Int", "u": "UInt"}[dt.kind]
+    return kind, str(dt.itemsize)
+
+
+def _data_item(parent, h5name, path, rows, dtype, tail):
+    kind, prec = _number_type(dtype)
+    dims = " ".join(str(x) for x in (rows,) + tuple(tail))
+    item = ET.SubElement(parent, "DataItem", Dimensions=dims, NumberType=kind, Precision=prec, Format="HDF")
+    item.text = f"{h5name}:{path}"
+    return item
+
+
+def _grid(collection, name, h5name, base, rows, time, specs, attributes):
+    grid = ET.SubElement(collection, "Grid", Name=name, GridType="Uniform")
+    ET.SubElement(grid, "Time", Value=repr(float(time)))
+    ET.SubElement(grid, "Topology", TopologyType="Polyvertex", NumberOfElements=str(rows), NodesPerElement="1")
+    geom = ET.SubElement(grid, "Geometry", GeometryType="XYZ")
+    by_name = {s[0]: s for s in specs}
+    _data_item(geom, h5name, f"{base}/position", rows, by_name["position"][1], by_name["position"][2])
+    for attr, kind in attributes:
+        a = ET.SubElement(grid, "Attribute", Name=attr, AttributeType=kind, Center="Node")
+        _data_item(a, h5name, f"{base}/{attr}", rows, by_name[attr][1], by_name[attr][2])
+
+
+def xdmf_tree(h5name: str, entries: list) -> ET.ElementTree:
+    """The XDMF document for the snapshots ``entries`` (dicts with index, time, bodies, spheres)."""
+    root = ET.Element("Xdmf", Version="3.0")
+    domain = ET.SubElement(root, "Domain")
+    bodies = ET.SubElement(domain, "Grid", Name="bodies", GridType="Collection", CollectionType="Temporal")
+    for e in entries:
+        if e["bodies"] > 0:
+            base = f"/snapshots/{e['index']:06d}"
+            _grid(bodies, f"bodies_{e['index']:06d}", h5name, base, e["bodies"], e["time"],
+                  BODY_DATASETS, BODY_ATTRIBUTES)
+    if any(e.get("spheres", 0) > 0 for e in entries):
+        spheres = ET.SubElement(domain, "Grid", Name="clump_spheres", GridType="Collection",
+                                CollectionType="Temporal")
+        for e in entries:
+            if e.get("spheres", 0) > 0:
+                base = f"/snapshots/{e['index']:06d}/spheres"
+                _grid(spheres, f"clump_spheres_{e['index']:06d}", h5name, base, e["spheres"], e["time"],
+                      SPHERE_DATASETS, SPHERE_ATTRIBUTES)
+    ET.indent(root, space=" ")
+    return ET.ElementTree(root)
+
+
+def write_xdmf(xdmf_path: str, h5name: str, entries: list):
+    """(Re)write the sidecar atomically (temporary file, then rename)."""
+    tree = xdmf_tree(h5name, entries)
+    tmp = f"{xdmf_path}.tmp{os.getpid()}"
+    with open(tmp, "wb") as fh:
+        fh.write(b'<?xml version="1.0" encoding="utf-8"?>\n<!DOCTYPE Xdmf SYSTEM "Xdmf.dtd" []>\n')
+        tree.write(fh, encoding="utf-8", xml_declaration=False)
+        fh.write(b"\n")
+    os.replace(tmp, xdmf_path)
