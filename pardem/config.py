@@ -20,6 +20,7 @@ Layout (units SI; see README "Scene files")::
     [run]         steps | until, log_interval
     [decomposition]  grid (processor grid, default automatic), balance_every (rebuilds; 0 = off)
     [output]      checkpoint_interval (steps), checkpoint_minutes, snapshot_interval (steps), contacts
+    [scaling]     reference_radius, radius, adhesion_exponent, scale_stiffness (pardem.scaling)
 """
 from __future__ import annotations
 
@@ -103,7 +104,7 @@ DECOMPOSITION = {"grid": ("int3", None), "balance_every": ("int", 10)}
 OUTPUT = {"checkpoint_interval": ("int", 0), "checkpoint_minutes": ("num", 0.0), "snapshot_interval": ("int", 0),
           "contacts": ("bool", False)}
 RUN = {"steps": ("int", None), "until": ("num", None), "log_interval": ("int", 1000)}
-TOP = {"uniaxial": "table", "simulation": "table", "domain": "table", "materials": "table", "contacts": "list", "species": "table",
+TOP = {"uniaxial": "table", "scaling": "table", "simulation": "table", "domain": "table", "materials": "table", "contacts": "list", "species": "table",
        "walls": "list", "bodies": "list", "insert": "list", "run": "table", "decomposition": "table",
        "output": "table"}
 
@@ -326,6 +327,10 @@ def validate(raw: dict) -> dict:
     _positive(cfg["run"].get("steps"), "run.steps")
     _positive(cfg["run"].get("until"), "run.until")
     _positive(cfg["run"]["log_interval"], "run.log_interval")
+    if "scaling" in raw:                       # coarse graining, SPEC §4 (pardem.scaling)
+        from pardem import scaling
+        cfg["scaling"] = raw["scaling"]
+        cfg = scaling.apply(cfg)
     # every material pair that can touch needs a contact model
     defined = {tuple(sorted(c["materials"])) for c in cfg["contacts"]}
     body_mats = {s["material"] for s in cfg["species"].values()}

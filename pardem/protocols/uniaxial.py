@@ -81,11 +81,16 @@ def expand(raw: dict) -> tuple[dict, dict]:
         if uni[key] not in raw.get("materials", {}):
             raise ConfigError(f"uniaxial.{key}: unknown material '{uni[key]}'")
     sp = species[uni["species"]]
+    s = 1.0
+    if "scaling" in raw:                      # coarse graining: lengths x s, count x s^-3 (SPEC §4)
+        from pardem import scaling
+        s = scaling.factor(scaling.check_table(raw["scaling"]))
+        uni["count"] = max(1, int(round(uni["count"] * s**-3)))
     if sp.get("shape") == "paired":
-        d = float(sp["diameter"])
+        d = float(sp["diameter"]) * s
         length, volume = 1.5 * d, 0.88358 * d**3
     elif sp.get("shape") == "sphere":
-        d = 2.0 * float(sp["radius"])
+        d = 2.0 * float(sp["radius"]) * s
         length, volume = d, math.pi / 6 * d**3
     else:
         raise ConfigError("uniaxial.species: the uniaxial protocol takes sphere or paired species")
