@@ -58,6 +58,10 @@ def _cmd_run(args):
     comm = get_comm()
     try:
         raw = config.load_raw(args.config, args.overrides)
+        if "silo" in raw:
+            from pardem.protocols.silo import run_silo
+            run_silo(raw, args.out, comm=comm, overwrite=args.overwrite)
+            return 0
         if "uniaxial" in raw:
             from pardem.protocols.uniaxial import run_uniaxial
             result = run_uniaxial(raw, args.out, comm=comm, level=args.level, fill_only=args.fill_only,

@@ -104,7 +104,7 @@ DECOMPOSITION = {"grid": ("int3", None), "balance_every": ("int", 10)}
 OUTPUT = {"checkpoint_interval": ("int", 0), "checkpoint_minutes": ("num", 0.0), "snapshot_interval": ("int", 0),
           "contacts": ("bool", False)}
 RUN = {"steps": ("int", None), "until": ("num", None), "log_interval": ("int", 1000)}
-TOP = {"uniaxial": "table", "scaling": "table", "simulation": "table", "domain": "table", "materials": "table", "contacts": "list", "species": "table",
+TOP = {"uniaxial": "table", "silo": "table", "scaling": "table", "simulation": "table", "domain": "table", "materials": "table", "contacts": "list", "species": "table",
        "walls": "list", "bodies": "list", "insert": "list", "run": "table", "decomposition": "table",
        "output": "table"}
 

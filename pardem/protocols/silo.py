@@ -1,0 +1,248 @@
+"""Silo discharge (SPEC §6.3): fill, settle, optional surcharge, open the orifice, discharge.
+
+A preset is a scene file whose ``[silo]`` table replaces ``[domain]``,
+``[[walls]]`` and ``[[insert]]``. Geometry: a cylindrical bin of
+``diameter`` with a flat bottom plate (``hopper_half_angle_deg`` absent) or a
+conical hopper of that half-angle, and a circular orifice of
+``orifice_diameter`` closed by a gate while the silo fills by rainfall and
+settles. Optionally a top plate consolidates the fill to ``surcharge_kPa``
+first. Opening removes the gate; bodies that fall ``2 d`` below the orifice
+are counted and removed. Discharge stops at ``discharge_time`` or when the
+flow has stopped for ``arch_time`` with bodies still in the bin (an arch).
+
+Results (``summary.json``): discharged mass against time, the steady flow
+rate W (kg/s, slope of the discharged mass between 20 % and 80 % of the
+discharged total), the bulk density of the settled fill, Beverloo's
+prediction ``W = C ρ_b √g (D0 − k d)^{5/2}`` (C = 0.58, k = 1.5, flat bottom),
+and whether the flow arched.
+"""
+from __future__ import annotations
+
+import copy
+import json
+import math
+import os
+import sys
+import time
+
+import numpy as np
+
+from pardem.config import ConfigError, _check_table, _positive, validate
+from pardem.measure import SettleMonitor, kinetic_energy
+from pardem.protocols.stages import SeriesRecorder, Stage, StageProgress, ensure_dir, run_stage
+from pardem.walls.walls import MoveUntilForce
+
+SILO = {
+    "species": ("str", None), "count": ("int", None), "diameter": ("num", None), "fill_height": ("num", None),
+    "orifice_diameter": ("num", None), "hopper_half_angle_deg": ("num", None), "wall_material": ("str", None),
+    "surcharge_kPa": ("num", 0.0), "surcharge_speed": ("num", 0.01), "settle_ke_pe": ("num", 1e-4),
+    "settle_max_time": ("num", 1.0), "discharge_time": ("num", 2.0), "arch_time": ("num", 0.2),
+    "measure_interval": ("int", 500), "beverloo_C": ("num", 0.58), "beverloo_k": ("num", 1.5),
+}
+REQUIRED = ("species", "count", "diameter", "orifice_diameter", "wall_material")
+
+
+def expand(raw: dict) -> tuple[dict, dict]:
+    """Validate ``[silo]`` and build the bin, orifice, gate and rainfall; refuse impossible silos."""
+    raw = copy.deepcopy(raw)
+    silo = _check_table(raw.pop("silo"), dict(SILO), "silo")
+    for key in REQUIRED:
+        if key not in silo:
+            raise ConfigError(f"silo.{key}: required value missing")
+    for key in ("domain", "walls", "insert", "bodies"):
+        if key in raw:
+            raise ConfigError(f"{key}: not allowed in a silo preset (the protocol builds the bin from [silo])")
+    for key in ("diameter", "orifice_diameter", "settle_ke_pe", "settle_max_time", "discharge_time", "arch_time",
+                "surcharge_speed"):
+        _positive(silo[key], f"silo.{key}")
+    _positive(silo["count"], "silo.count")
+    _positive(silo["surcharge_kPa"], "silo.surcharge_kPa", allow_zero=True)
+    species = raw.get("species", {})
+    if silo["species"] not in species:
+        raise ConfigError(f"silo.species: unknown species '{silo['species']}'")
+    if silo["wall_material"] not in raw.get("materials", {}):
+        raise ConfigError(f"silo.wall_material: unknown material '{silo['wall_material']}'")
+    sp = species[silo["species"]]
+    if sp.get("shape") == "sphere":
+        d = 2 * float(sp["radius"])
+        length, volume = d, math.pi / 6 * d**3
+    elif sp.get("shape") == "paired":
+        d = float(sp["diameter"])
+        length, volume = 1.5 * d, 0.88358 * d**3
+    else:
+        raise ConfigError("silo.species: the silo protocol takes sphere or paired species")
+    if silo["orifice_diameter"] < d:
+        raise ConfigError(f"silo.orifice_diameter: {silo['orifice_diameter']:.4g} m is smaller than one particle "
+                          f"({d:.4g} m)")
+    if silo["orifice_diameter"] >= silo["diameter"]:
+        raise ConfigError("silo.orifice_diameter: must be smaller than the bin diameter")
+    alpha = silo.get("hopper_half_angle_deg")
+    if alpha is not None and not 0 < alpha < 90:
+        raise ConfigError(f"silo.hopper_half_angle_deg: must lie in (0, 90) degrees, got {alpha}")
+    R, r0 = 0.5 * silo["diameter"], 0.5 * silo["orifice_diameter"]
+    hopper_h = 0.0 if alpha is None else (R - r0) / math.tan(math.radians(alpha))
+    area = math.pi * (R - 0.5 * length) ** 2
+    solid = silo["count"] * volume
+    fill_h = silo.get("fill_height") or solid / (0.30 * area)
+    if solid / (area * fill_h) > 0.40:
+        raise ConfigError(f"silo.count: {silo['count']} particles do not fit the silo's fill region (solid "
+                          f"fraction {solid / (area * fill_h):.2f} > 0.40); raise silo.fill_height or lower the count")
+    silo.update(fill_height=fill_h, particle_diameter=d, hopper_height=hopper_h, particle_volume=volume)
+    top = hopper_h + fill_h + 2 * length
+    wm = silo["wall_material"]
+    walls = [{"name": "bin", "type": "cylinder", "material": wm, "point": [0.0, 0.0, hopper_h],
+              "axis": [0.0, 0.0, 1.0], "radius": R, "h_range": [-length, top - hopper_h + 2 * length]}]
+    if alpha is None:
+        walls.append({"name": "bottom", "type": "plane", "material": wm, "point": [0.0, 0.0, 0.0],
+                      "normal": [0.0, 0.0, 1.0], "hole_radius": r0})
+    else:
+        apex = -r0 / math.tan(math.radians(alpha))
+        walls.append({"name": "hopper", "type": "cone", "material": wm, "point": [0.0, 0.0, apex],
+                      "axis": [0.0, 0.0, 1.0], "half_angle_deg": alpha, "h_range": [-apex, hopper_h - apex + length]})
+    walls.append({"name": "gate", "type": "plane", "material": wm, "point": [0.0, 0.0, 0.0],
+                  "normal": [0.0, 0.0, 1.0], "disk_radius": r0 + 0.5 * d})
+    walls.append({"name": "lid", "type": "plane", "material": wm, "point": [0.0, 0.0, top + length],
+                  "normal": [0.0, 0.0, -1.0], "disk_radius": R * 1.05})
+    raw["walls"] = walls
+    raw["domain"] = {"lo": [-1.05 * R, -1.05 * R, -8 * d], "hi": [1.05 * R, 1.05 * R, top + 3 * length],
+                     "periodic": [False, False, False]}
+    raw["insert"] = [{"species": silo["species"], "count": silo["count"],
+                      "region": {"kind": "cylinder", "center": [0.0, 0.0], "radius": R if alpha is None else r0 + 0.0,
+                                 "z": [hopper_h + 0.5 * length, hopper_h + 0.5 * length + fill_h]}}]
+    if alpha is not None:   # rain into the cylinder part above the hopper
+        raw["insert"][0]["region"]["radius"] = R
+    cfg = validate(raw)
+    return cfg, silo
+
+
+def flow_rate(times, mass, lo=0.2, hi=0.8) -> float:
+    """Steady discharge rate (kg/s): least-squares slope of mass(t) between lo and hi of the total."""
+    times, mass = np.asarray(times, float), np.asarray(mass, float)
+    if mass.size < 3 or mass[-1] <= 0:
+        return 0.0
+    sel = (mass >= lo * mass[-1]) & (mass <= hi * mass[-1])
+    if sel.sum() < 3:
+        return 0.0
+    return float(np.polyfit(times[sel], mass[sel], 1)[0])
+
+
+def beverloo(rho_bulk, orifice, d, C=0.58, k=1.5, g=9.81) -> float:
+    """Beverloo's flow rate W = C ρ_b √g (D0 − k d)^{5/2} (kg/s), flat-bottomed silo (SPEC §6.3)."""
+    return C * rho_bulk * math.sqrt(g) * max(orifice - k * d, 0.0) ** 2.5
+
+
+def run_silo(raw: dict, out_dir: str, comm=None, overwrite=False) -> dict:
+    """``pardem run SILO_PRESET``: fill, settle, (surcharge,) open, discharge; summary and plot."""
+    from pardem.scene import Scene
+    cfg, silo = expand(raw)
+    rank = comm.rank if comm is not None else 0
+    if os.path.exists(os.path.join(out_dir, "summary.json")) and not overwrite:
+        raise ConfigError(f"--out {out_dir}: already holds a run (summary.json); use --overwrite or a new directory")
+    t0 = time.perf_counter()
+    scene = Scene(cfg, comm)
+    sim = scene.sim
+    scene.insert_due()
+    s = cfg["simulation"]
+    sim.set_time_step(dt=s.get("dt"), fraction=s.get("dt_fraction"))
+    sim.setup()
+    progress = StageProgress(enabled=(rank == 0))
+    recorder = SeriesRecorder()
+    d = silo["particle_diameter"]
+    discharged = {"count": 0, "mass": 0.0, "last_change": 0.0}
+    density = cfg["materials"][cfg["species"][silo["species"]]["material"]]["density"]
+    i_lid = sim.wall_index("lid")
+
+    def measure(_):
+        return {"time": sim.time, "step": sim.step_count, "bodies": int(sim.domain.sum(sim.n_bodies)),
+                "discharged_bodies": discharged["count"], "discharged_mass_kg": discharged["mass"],
+                "kinetic_energy_J": kinetic_energy(sim), "lid_force_N": float(sim.wall_force[i_lid, 2])}
+
+    settle = SettleMonitor(silo["settle_ke_pe"], window=3, z_tolerance=0.1, datum=np.zeros(3))
+    results = [run_stage(scene, Stage("fill", lambda _: settle.update(sim), silo["settle_max_time"],
+                                      record_interval=silo["measure_interval"]), measure, recorder, progress)]
+    # bulk density of the settled fill: mass over the bin volume up to the bed top
+    m = sim.n_elem_owned
+    bed_top = sim.domain.max(float(np.max(sim.elem_pos[:m, 2] + sim.elem_radius[:m])) if m else 0.0)
+    R = 0.5 * silo["diameter"]
+    hh = silo["hopper_height"]
+    r0 = 0.5 * silo["orifice_diameter"]
+    vol = math.pi * R**2 * (bed_top - hh) + (math.pi * hh / 3 * (R**2 + R * r0 + r0**2) if hh > 0 else 0.0)
+    total_mass = sim.domain.exact_sum(sim.body_mass[: sim.n_bodies])
+    rho_bulk = total_mass / vol
+    if silo["surcharge_kPa"] > 0:
+        area = math.pi * R**2
+        sim.wall_shift[i_lid, 2] = bed_top + 0.2 * d - sim.walls[i_lid].point[2]
+        sim.walls[i_lid].motion = MoveUntilForce((0.0, 0.0, -silo["surcharge_speed"]), silo["surcharge_kPa"] * 1e3 * area)
+        results.append(run_stage(scene, Stage("surcharge", lambda _: sim.walls[i_lid].motion.done,
+                                              silo["settle_max_time"], record_interval=silo["measure_interval"]),
+                                 measure, recorder, progress))
+    times, masses = [], []
+
+    def open_gate(_):
+        sim.set_wall_active("gate", False)
+        discharged["t_open"] = sim.time
+        discharged["last_change"] = sim.time
+
+    def discharge_done(_):
+        n = sim.n_bodies
+        below = sim.body_pos[:n, 2] < -2 * d
+        out_n = int(sim.domain.sum(int(below.sum())))
+        if out_n:
+            discharged["mass"] += sim.domain.exact_sum(sim.body_mass[:n][below])
+            discharged["count"] += out_n
+            discharged["last_change"] = sim.time
+            sim.remove_bodies(below)
+        times.append(sim.time - discharged["t_open"])
+        masses.append(discharged["mass"])
+        remaining = int(sim.domain.sum(sim.n_bodies))
+        if remaining == 0:
+            return True
+        if sim.time - discharged["last_change"] > silo["arch_time"]:
+            discharged["arched"] = True
+            return True
+        return False
+
+    results.append(run_stage(scene, Stage("discharge", discharge_done, silo["discharge_time"], enter=open_gate,
+                                          progress=lambda _: discharged["count"] / max(1, silo["count"]),
+                                          check_interval=200, record_interval=silo["measure_interval"]),
+                             measure, recorder, progress,
+                             lambda m: f"discharged {m['discharged_bodies']} bodies, {m['discharged_mass_kg']:.4g} kg"))
+    W = flow_rate(times, masses)
+    predicted = beverloo(rho_bulk, silo["orifice_diameter"], d, silo["beverloo_C"], silo["beverloo_k"])
+    summary = {"flow_rate_kg_s": W, "beverloo_kg_s": predicted,
+               "relative_difference": (W - predicted) / predicted if predicted > 0 else float("nan"),
+               "bulk_density_kg_m3": rho_bulk, "solid_density_kg_m3": density,
+               "orifice_over_d": silo["orifice_diameter"] / d, "arched": bool(discharged.get("arched", False)),
+               "discharged_bodies": discharged["count"], "discharged_mass_kg": discharged["mass"],
+               "bodies": silo["count"], "hopper_half_angle_deg": silo.get("hopper_half_angle_deg"),
+               "wall_time_s": time.perf_counter() - t0, "ranks": sim.domain.size,
+               "bodies_per_rank_at_open": None, "stages": [r.__dict__ for r in results],
+               "discharge_curve": {"time_s": times, "mass_kg": masses}}
+    if rank == 0:
+        ensure_dir(out_dir)
+        recorder.write_csv(os.path.join(out_dir, "series.csv"))
+        with open(os.path.join(out_dir, "summary.json"), "w") as fh:
+            json.dump(summary, fh, indent=2)
+        _plot(out_dir, times, masses, W, predicted, summary["arched"])
+        print(f"pardem: silo: W = {W:.4g} kg/s, Beverloo {predicted:.4g} kg/s, "
+              f"{'ARCHED' if summary['arched'] else 'discharging'}; results in {out_dir}")
+    return summary
+
+
+def _plot(out_dir, times, masses, W, predicted, arched):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    ensure_dir(os.path.join(out_dir, "plots"))
+    fig, ax = plt.subplots(figsize=(6, 4.2))
+    ax.plot(times, np.asarray(masses) * 1e3, "b-", label="pardem")
+    if times:
+        t = np.asarray(times)
+        ax.plot(t, predicted * t * 1e3, "k--", label=f"Beverloo W = {predicted * 1e3:.3g} g/s")
+    ax.set_xlabel("time since opening (s)")
+    ax.set_ylabel("discharged mass (g)")
+    ax.set_title(f"Silo discharge: W = {W * 1e3:.3g} g/s" + (" (arched)" if arched else ""))
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(os.path.join(out_dir, "plots", "discharge.png"), dpi=110)
+    plt.close(fig)

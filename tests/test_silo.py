@@ -1,0 +1,63 @@
+"""Silo discharge protocol (SPEC §6.3) on a tiny silo, and its bad-input rules."""
+import json
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from pardem.config import ConfigError
+from pardem.protocols.silo import beverloo, expand, flow_rate
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = ROOT / "tests" / "data" / "silo_tiny.toml"
+
+
+def _raw():
+    with open(TINY, "rb") as fh:
+        return tomllib.load(fh)
+
+
+def test_beverloo_and_flow_rate_formulas():
+    # W = C rho_b sqrt(g) (D0 - k d)^(5/2)
+    assert beverloo(1500.0, 0.01, 0.002) == pytest.approx(0.58 * 1500 * 9.81**0.5 * 0.007**2.5, rel=1e-12)
+    import numpy as np
+    t = np.linspace(0, 1, 41)
+    m = np.clip(t - 0.1, 0, 0.8)            # steady 1 kg/s from 0.1 s to 0.9 s, then stopped
+    assert flow_rate(t, m) == pytest.approx(1.0, rel=1e-9)
+
+
+def test_tiny_silo_discharges(tmp_path):
+    out = tmp_path / "silo"
+    r = subprocess.run([sys.executable, "-m", "pardem.cli", "run", str(TINY), "--out", str(out)],
+                       capture_output=True, text=True, cwd=ROOT, timeout=900)
+    assert r.returncode == 0, r.stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert s["discharged_bodies"] > 50 and not s["arched"]
+    assert s["flow_rate_kg_s"] > 0 and 1000 < s["bulk_density_kg_m3"] < 2000
+    # order of magnitude against Beverloo (the full validation with tolerances is the experiment)
+    assert 0.3 < s["flow_rate_kg_s"] / s["beverloo_kg_s"] < 3
+    assert (out / "plots" / "discharge.png").stat().st_size > 5000
+
+
+@pytest.mark.parametrize("key,value,fragment", [
+    ("orifice_diameter", 0.001, "smaller than one particle"),
+    ("hopper_half_angle_deg", 95.0, "(0, 90)"),
+    ("count", 100000, "do not fit"),
+    ("orifce_diameter", 0.01, "unknown key"),
+])
+def test_bad_silo_refused(key, value, fragment):
+    raw = _raw()
+    raw["silo"]["fill_height"] = 0.03          # the bin's fill region (m)
+    raw["silo"][key] = value
+    with pytest.raises(ConfigError, match=fragment.replace("(", r"\(").replace(")", r"\)")):
+        expand(raw)
+
+
+def test_hopper_geometry_builds():
+    raw = _raw()
+    raw["silo"]["hopper_half_angle_deg"] = 30.0
+    cfg, silo = expand(raw)
+    names = [w["name"] for w in cfg["walls"]]
+    assert "hopper" in names and "gate" in names and silo["hopper_height"] > 0
