@@ -198,10 +198,30 @@ def _cmd_inspect(args):
     return 0
 
 
+def _args_check(p):
+    p.add_argument("config", help="scene or preset TOML file")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY.PATH=VALUE")
+    p.add_argument("--json", action="store_true", help="print the report as JSON")
+
+
+def _cmd_check(args):
+    from pardem import config
+    from pardem.check import check, format_report
+    from pardem.comm import SerialComm
+    from pardem.engine import SceneError
+    try:
+        report = check(config.load_raw(args.config, args.overrides))
+    except (ValueError, SceneError) as exc:
+        return _user_error(exc, SerialComm())
+    print(json.dumps(report, indent=1) if args.json else format_report(report))
+    return 0
+
+
 # name -> (handler, one-line help, add_arguments or None)
 COMMANDS = {
     "info": (_cmd_info, "print versions, MPI library, parallel HDF5 status, ranks", _args_info),
     "run": (_cmd_run, "run a scene TOML file", _args_run),
+    "check": (_cmd_check, "estimate T_c, dt/T_c, inertial numbers and wall time before a run", _args_check),
     "collect": (_cmd_collect, "gather uniaxial levels run as separate jobs into one flow function", _args_collect),
     "curve": (_cmd_curve, "drive one contact through an overlap history (calibration)", _args_curve),
     "inspect": (_cmd_inspect, "list the snapshots, series and attributes of a snapshot file", _args_inspect),

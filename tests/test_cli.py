@@ -65,3 +65,14 @@ def test_run_command_bad_config_is_one_line(tmp_path):
     assert r.returncode == 2
     assert r.stderr.startswith("pardem: error: contacts[0].k2") and r.stderr.count("\n") == 1
     assert not (tmp_path / "x").exists()
+
+
+def test_check_command_reports_time_step_and_inertial_number():
+    r = _pardem("check", "tests/data/uniaxial_tiny.toml", "--json")
+    assert r.returncode == 0, r.stderr
+    rep = json.loads(r.stdout)
+    assert rep["bodies"] == 250 and rep["dt_fraction_of_tc"] == 0.25 and rep["dt_verdict"] == "ok"
+    assert {s["stage"] for s in rep["stages"]} == {"confined", "unconfined"}
+    assert all(s["inertial_number"] > 0 for s in rep["stages"]) and rep["estimated_wall_time_s"] > 0
+    r = _pardem("check", "tests/data/uniaxial_tiny.toml", "--set", "simulation.dt_fraction=0.6")
+    assert r.returncode == 0 and "too large" in r.stdout

@@ -1,0 +1,95 @@
+"""``pardem check CONFIG``: what a run will cost and whether it is safe, before it starts (SPEC §3).
+
+Reports the critical time step T_c = √(m_min/k_max) (and the Rayleigh time
+for Hertz contacts), the chosen Δt as a fraction of T_c with the guidance
+below, the particle count, for protocol presets the inertial number
+I = γ̇ d / √(P/ρ) each loading stage will reach, and the expected wall time on
+this machine from a short timed run of the actual scene.
+
+Guidance (SPEC §3 and experiments/stability): Δt ≤ 0.3 T_c keeps results
+unchanged (the default is 0.1); above 0.5 T_c pardem warns; 0.7 T_c is
+unstable. Quasi-static loading needs I < 1e-3.
+"""
+from __future__ import annotations
+
+import math
+import time
+
+DT_SAFE = 0.3
+DT_WARN = 0.5
+INERTIAL_LIMIT = 1e-3
+
+
+def _verdict_dt(frac: float) -> str:
+    if frac <= DT_SAFE:
+        return "ok"
+    if frac <= DT_WARN:
+        return f"risky: above {DT_SAFE} T_c results start to change"
+    return f"too large: above {DT_WARN} T_c expect inaccurate or unstable runs (0.7 T_c is unstable)"
+
+
+def inertial_number(speed, height, d, stress, density) -> float:
+    """I = γ̇ d / √(P/ρ) with γ̇ = v/H (SPEC §3)."""
+    return (speed / height) * d / math.sqrt(stress / density)
+
+
+def check(raw: dict, timing_steps: int = 300) -> dict:
+    """Estimate T_c, Δt/T_c, counts, inertial numbers and wall time of a configuration (serial)."""
+    from pardem.config import validate
+    from pardem.scene import Scene
+    protocol = None
+    if "uniaxial" in raw:
+        from pardem.protocols.uniaxial import expand
+        cfg, proto = expand(raw)
+        protocol = "uniaxial"
+    elif "silo" in raw:
+        from pardem.protocols.silo import expand
+        cfg, proto = expand(raw)
+        protocol = "silo"
+    else:
+        cfg, proto = validate(raw), None
+    scene = Scene(cfg)
+    sim = scene.sim
+    scene.insert_due()
+    s = cfg["simulation"]
+    dt, frac = sim.set_time_step(dt=s.get("dt"), fraction=s.get("dt_fraction"))
+    t_c = sim.critical_time_step()
+    n = sim.n_bodies + sum(p["remaining"] for p in scene.pending)
+    report = {"protocol": protocol, "bodies": int(n), "spheres": int(sim.elem_pos.shape[0]), "critical_time_step_s": t_c,
+              "dt_s": dt, "dt_fraction_of_tc": frac, "dt_verdict": _verdict_dt(frac), "stages": []}
+    if protocol == "uniaxial":
+        d = proto["particle_diameter"]
+        rho = cfg["materials"][cfg["species"][proto["species"]]["material"]]["density"]
+        h = proto["fill_height"] * 0.6
+        for name, speed, stress in (("confined", proto["confined_speed"], min(proto["levels_kPa"]) * 1e3),
+                                    ("unconfined", proto["unconfined_speed"], 0.5 * min(proto["levels_kPa"]) * 1e3)):
+            i = inertial_number(speed, h, d, stress, rho)
+            report["stages"].append({"stage": name, "strain_rate_1_s": speed / h, "inertial_number": i,
+                                     "quasi_static": i < INERTIAL_LIMIT})
+        steps = (proto["settle_max_time"] + 0.25 * h / proto["confined_speed"]
+                 + len(proto["levels_kPa"]) * (proto["relax_time"] + 0.05 * h / proto["confined_speed"]
+                                               + proto["unconfined_max_strain"] * h / proto["unconfined_speed"])) / dt
+    elif protocol == "silo":
+        steps = (proto["settle_max_time"] + proto["discharge_time"]) / dt
+    else:
+        run = cfg["run"]
+        steps = run.get("steps") or (run.get("until", 0.0) / dt)
+    sim.run(steps=20)                                 # compile / load the kernels
+    t0 = time.perf_counter()
+    sim.run(steps=timing_steps)
+    rate = timing_steps / (time.perf_counter() - t0)
+    report.update(estimated_steps=int(steps), measured_steps_per_s=rate,
+                  estimated_wall_time_s=steps / rate * (n / max(sim.n_bodies, 1)))
+    return report
+
+
+def format_report(r: dict) -> str:
+    lines = [f"bodies: {r['bodies']}" + (f"  (protocol: {r['protocol']})" if r["protocol"] else ""),
+             f"critical time step T_c = {r['critical_time_step_s']:.4g} s",
+             f"time step dt = {r['dt_s']:.4g} s = {r['dt_fraction_of_tc']:.3f} T_c: {r['dt_verdict']}"]
+    for st in r["stages"]:
+        lines.append(f"stage {st['stage']}: strain rate {st['strain_rate_1_s']:.3g} 1/s, inertial number "
+                     f"{st['inertial_number']:.2e} ({'quasi-static' if st['quasi_static'] else 'NOT quasi-static: I > 1e-3'})")
+    lines.append(f"estimated steps: {r['estimated_steps']:,}; measured {r['measured_steps_per_s']:,.0f} steps/s "
+                 f"on this machine (1 rank, current scene) -> about {r['estimated_wall_time_s'] / 60:.1f} min")
+    return "\n".join(lines)
