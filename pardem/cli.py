@@ -79,6 +79,12 @@ def _cmd_run(args):
     except (ValueError, SceneError) as exc:   # ConfigError, InsertionError, SceneError: one line, no traceback
         # raised on every rank alike (validation is deterministic), so all ranks return together
         return _user_error(exc, comm)
+    except RuntimeError as exc:                # InstabilityError: raised collectively on every rank
+        from pardem.engine import InstabilityError
+        if not isinstance(exc, InstabilityError):
+            raise
+        _user_error(exc, comm)
+        return 1
     except Exception:                          # anything else on one rank: print it, end all ranks
         if comm.size > 1:
             import sys
