@@ -79,13 +79,11 @@ def _cmd_run(args):
     except (ValueError, SceneError) as exc:   # ConfigError, InsertionError, SceneError: one line, no traceback
         # raised on every rank alike (validation is deterministic), so all ranks return together
         return _user_error(exc, comm)
-    except RuntimeError as exc:                # InstabilityError: raised collectively on every rank
+    except Exception as exc:                   # anything else on one rank: print it, end all ranks
         from pardem.engine import InstabilityError
-        if not isinstance(exc, InstabilityError):
-            raise
-        _user_error(exc, comm)
-        return 1
-    except Exception:                          # anything else on one rank: print it, end all ranks
+        if isinstance(exc, InstabilityError):  # raised collectively on every rank, with step and bodies
+            _user_error(exc, comm)
+            return 1
         if comm.size > 1:
             import sys
             import traceback
