@@ -68,10 +68,10 @@ def test_levels_as_separate_jobs_and_collect(tiny_run, tmp_path):
 
 def test_unreached_level_ends_with_message_and_keeps_data(tmp_path):
     out = tmp_path / "unreached"
-    r = _pardem("run", str(TINY), "--out", str(out), "--set", "uniaxial.levels_kPa=[4.0, 5000.0]",
-                "--set", "uniaxial.stage_max_time=0.05")
+    r = _pardem("run", str(TINY), "--out", str(out), "--set", "uniaxial.levels_kPa=[4.0, 500.0]",
+                "--set", "uniaxial.stage_max_time=0.5")
     assert r.returncode == 0, r.stderr
-    assert "did not reach [5000.0] kPa" in r.stderr and "time budget" in r.stderr
+    assert "did not reach [500.0] kPa" in r.stderr and "time budget" in r.stderr
     summary = json.loads((out / "summary.json").read_text())
     assert len(summary["flow_function"]) == 1
     assert (out / "plots" / "confined_stress_strain.png").exists()

@@ -40,9 +40,10 @@ UNIAXIAL = {
     "settle_ke_pe": ("num", 1e-5), "settle_z_tolerance": ("num", 0.05), "settle_max_time": ("num", 1.0),
     "relax_time": ("num", 0.1), "stage_max_time": ("num", 5.0), "unconfined_max_strain": ("num", 0.08),
     "peak_drop": ("num", 0.25), "measure_interval": ("int", 500), "measured_data": ("str", None),
-    "fill_stress_kPa": ("num", 0.3),
+    "fill_stress_kPa": ("num", 0.3), "geometry": ("str", "cylinder"), "box_size": ("num2", None),
+    "mould_height": ("num", None),
 }
-REQUIRED = ("species", "count", "mould_diameter", "platen_material", "mould_material", "levels_kPa")
+REQUIRED = ("species", "count", "platen_material", "levels_kPa")
 
 
 def _schema():
@@ -68,6 +69,15 @@ def expand(raw: dict) -> tuple[dict, dict]:
         if key in raw:
             raise ConfigError(f"{key}: not allowed in a uniaxial preset (the protocol builds the mould, "
                               f"platens and fill from [uniaxial])")
+    geometry = uni["geometry"]
+    if geometry not in ("cylinder", "periodic_box"):
+        raise ConfigError(f"uniaxial.geometry: must be 'cylinder' (mould) or 'periodic_box' (SPEC §6.2), got {geometry!r}")
+    if geometry == "cylinder":
+        for key in ("mould_diameter", "mould_material"):
+            if key not in uni:
+                raise ConfigError(f"uniaxial.{key}: required value missing for the cylinder geometry")
+    elif "box_size" not in uni:
+        raise ConfigError("uniaxial.box_size: required value missing for the periodic_box geometry ([Lx, Ly] in m)")
     for key in ("mould_diameter", "confined_speed", "unconfined_speed", "settle_ke_pe", "settle_max_time",
                 "relax_time", "stage_max_time", "unconfined_max_strain", "peak_drop", "fill_stress_kPa"):
         _positive(uni.get(key), f"uniaxial.{key}")
@@ -78,7 +88,7 @@ def expand(raw: dict) -> tuple[dict, dict]:
     if uni["species"] not in species:
         raise ConfigError(f"uniaxial.species: unknown species '{uni['species']}'")
     for key in ("platen_material", "mould_material"):
-        if uni[key] not in raw.get("materials", {}):
+        if key in uni and uni[key] not in raw.get("materials", {}):
             raise ConfigError(f"uniaxial.{key}: unknown material '{uni[key]}'")
     sp = species[uni["species"]]
     s = 1.0
@@ -94,34 +104,56 @@ def expand(raw: dict) -> tuple[dict, dict]:
         length, volume = d, math.pi / 6 * d**3
     else:
         raise ConfigError("uniaxial.species: the uniaxial protocol takes sphere or paired species")
-    R = 0.5 * uni["mould_diameter"]
-    if uni["mould_diameter"] < 5 * length:
-        raise ConfigError(f"uniaxial.mould_diameter: {uni['mould_diameter']:.4g} m is smaller than five particle "
-                          f"lengths ({5 * length:.4g} m); the sample would not be a bulk")
-    area = math.pi * (R - 0.5 * length) ** 2
+    if geometry == "cylinder":
+        R = 0.5 * uni["mould_diameter"]
+        if uni["mould_diameter"] < 5 * length:
+            raise ConfigError(f"uniaxial.mould_diameter: {uni['mould_diameter']:.4g} m is smaller than five particle "
+                              f"lengths ({5 * length:.4g} m); the sample would not be a bulk")
+        area = math.pi * (R - 0.5 * length) ** 2
+    else:
+        lx, ly = (float(x) for x in uni["box_size"])
+        if min(lx, ly) < 5 * length:
+            raise ConfigError(f"uniaxial.box_size: {min(lx, ly):.4g} m is smaller than five particle lengths "
+                              f"({5 * length:.4g} m); the sample would not be a bulk")
+        area = lx * ly
     solid = uni["count"] * volume
+    width = uni["mould_diameter"] if geometry == "cylinder" else min(lx, ly)
+    mould_h = uni.get("mould_height") or 6.0 * width
     fill_h = uni.get("fill_height") or solid / (0.30 * area)
+    if fill_h > mould_h:
+        raise ConfigError(f"uniaxial.count: {uni['count']} particles cannot be rained into the "
+                          f"{'mould' if geometry == 'cylinder' else 'box'}: they need a fill region "
+                          f"{fill_h:.4g} m high, more than the mould height {mould_h:.4g} m "
+                          f"(uniaxial.mould_height, default 6 x the width)")
     if solid / (area * fill_h) > 0.40:
-        raise ConfigError(f"uniaxial.count: {uni['count']} particles cannot be rained into the mould "
-                          f"(solid fraction {solid / (area * fill_h):.2f} of the fill region > 0.40); "
-                          f"raise uniaxial.fill_height or the mould diameter, or lower the count")
+        raise ConfigError(f"uniaxial.count: {uni['count']} particles cannot be rained into the "
+                          f"{'mould' if geometry == 'cylinder' else 'box'} (solid fraction "
+                          f"{solid / (area * fill_h):.2f} of the fill region > 0.40); raise uniaxial.fill_height "
+                          f"or the {'mould diameter' if geometry == 'cylinder' else 'box size'}, or lower the count")
     uni["fill_height"] = fill_h
     uni["particle_diameter"] = d
+    uni["area"] = math.pi * R**2 if geometry == "cylinder" else area
     top = fill_h + 2 * length
-    raw["domain"] = {"lo": [-1.05 * R, -1.05 * R, -length], "hi": [1.05 * R, 1.05 * R, top + 2 * length],
-                     "periodic": [False, False, False]}
-    pm, mm = uni["platen_material"], uni["mould_material"]
-    raw["walls"] = [
+    pm = uni["platen_material"]
+    platens = [
         {"name": "bottom_platen", "type": "plane", "material": pm, "point": [0.0, 0.0, 0.0],
          "normal": [0.0, 0.0, 1.0]},
         {"name": "top_platen", "type": "plane", "material": pm, "point": [0.0, 0.0, top],
          "normal": [0.0, 0.0, -1.0]},
-        {"name": "mould", "type": "cylinder", "material": mm, "point": [0.0, 0.0, 0.0], "axis": [0.0, 0.0, 1.0],
-         "radius": R, "h_range": [-length, top + 2 * length]},
     ]
-    raw["insert"] = [{"species": uni["species"], "count": uni["count"],
-                      "region": {"kind": "cylinder", "center": [0.0, 0.0], "radius": R,
-                                 "z": [0.5 * length, 0.5 * length + fill_h]}}]
+    if geometry == "cylinder":
+        raw["domain"] = {"lo": [-1.05 * R, -1.05 * R, -length], "hi": [1.05 * R, 1.05 * R, top + 2 * length],
+                         "periodic": [False, False, False]}
+        raw["walls"] = platens + [
+            {"name": "mould", "type": "cylinder", "material": uni["mould_material"], "point": [0.0, 0.0, 0.0],
+             "axis": [0.0, 0.0, 1.0], "radius": R, "h_range": [-length, top + 2 * length]}]
+        region = {"kind": "cylinder", "center": [0.0, 0.0], "radius": R, "z": [0.5 * length, 0.5 * length + fill_h]}
+    else:
+        raw["domain"] = {"lo": [0.0, 0.0, -length], "hi": [lx, ly, top + 2 * length],
+                         "periodic": [True, True, False]}
+        raw["walls"] = platens
+        region = {"kind": "box", "lo": [0.0, 0.0, 0.5 * length], "hi": [lx, ly, 0.5 * length + fill_h]}
+    raw["insert"] = [{"species": uni["species"], "count": uni["count"], "region": region}]
     raw.setdefault("run", {})
     cfg = validate(raw)
     return cfg, uni
@@ -138,7 +170,7 @@ class UniaxialTest:
         self.sim = self.scene.sim
         self.i_top = self.sim.wall_index("top_platen")
         self.i_bottom = self.sim.wall_index("bottom_platen")
-        self.area = math.pi * (0.5 * uni["mould_diameter"]) ** 2
+        self.area = uni["area"]          # mould cross-section or Lx·Ly of the periodic box (SPEC §5)
         self.density = cfg["materials"][cfg["species"][uni["species"]]["material"]]["density"]
         self.h0 = None
         self.first_contact_h = None
@@ -307,7 +339,11 @@ def run_level(cfg, uni, comm, out_dir: str, level: dict, progress: StageProgress
     def relax_enter(_):
         test.set_top_motion(Fixed())
         sim.wall_vel[test.i_top] = 0.0
-        sim.set_wall_active("mould", False)
+        if uni["geometry"] == "cylinder":
+            sim.set_wall_active("mould", False)         # demoulding
+        else:
+            sim.set_periodic(0, False)                   # the periodic box loses its lateral support
+            sim.set_periodic(1, False)
         t_relax["t0"] = sim.time
 
     results.append(run_stage(test, Stage("relax", lambda _: sim.time - t_relax["t0"] >= uni["relax_time"],

@@ -22,6 +22,11 @@ def _col(rows, key):
     return np.array([r[key] for r in rows])
 
 
+def _legend(ax):
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=7)
+
+
 def plot_all(base, dirs, levels, measured=None):
     """Write the six standard plots for the runs in ``dirs`` into ``base/plots``."""
     import matplotlib
@@ -49,7 +54,7 @@ def plot_all(base, dirs, levels, measured=None):
     ax.set_xlabel("axial strain ε_a (-)")
     ax.set_ylabel("axial stress σ_a (kPa)")
     ax.set_title("Confined compression")
-    ax.legend(fontsize=7)
+    _legend(ax)
     fig.tight_layout()
     fig.savefig(os.path.join(pdir, "confined_stress_strain.png"), dpi=110)
     plt.close(fig)
@@ -75,13 +80,13 @@ def plot_all(base, dirs, levels, measured=None):
     ax.set_xlabel("axial strain ε_a (-)")
     ax.set_ylabel("axial stress σ_a (kPa)")
     ax.set_title("Unconfined compression")
-    ax.legend(fontsize=7)
+    _legend(ax)
     fig.tight_layout()
     fig.savefig(os.path.join(pdir, "unconfined_stress_strain.png"), dpi=110)
     ax2.set_xlabel("axial strain ε_a (-)")
     ax2.set_ylabel("coordination number Z (-)")
     ax2.set_title("Coordination number during unconfined loading")
-    ax2.legend(fontsize=7)
+    _legend(ax2)
     fig2.tight_layout()
     fig2.savefig(os.path.join(pdir, "unconfined_coordination.png"), dpi=110)
     plt.close(fig)
@@ -99,7 +104,7 @@ def plot_all(base, dirs, levels, measured=None):
     ax.set_title("Flow function")
     ax.set_xlim(left=0)
     ax.set_ylim(bottom=0)
-    ax.legend()
+    _legend(ax)
     fig.tight_layout()
     fig.savefig(os.path.join(pdir, "flow_function.png"), dpi=110)
     plt.close(fig)
