@@ -58,9 +58,9 @@ distributed sort would be needed (not implemented).
 
 Owned ids are scattered over the id range (ownership is spatial, ids follow
 insertion order), so one rank's rows are many short runs. Writing them as a
-union of hyperslabs is quadratic in the number of runs inside HDF5 (measured:
-2.5 s for 5 000 runs, 520 s for 50 000) and point selections are slow
-(~16 MB/s); so by default (``body_rows="auto"``) a rank whose rows form at most
+union of hyperslabs is quadratic in the number of runs inside HDF5 (measured
+on 2 ranks: 2.5 s for 5 000 runs, 520 s for 50 000) and point selections are
+slow (10-25 MB/s for 200 000 bodies); so by default (``body_rows="auto"``) a rank whose rows form at most
 :data:`RUNS_LIMIT` runs (on every rank) writes them directly as hyperslabs,
 otherwise the body rows are first redistributed with one ``Alltoallv`` so that
 rank r holds the contiguous block of rows ``[r B, (r+1) B)``, ``B = ceil(N/P)``,
@@ -100,6 +100,7 @@ import math
 import os
 import re
 import sys
+import time
 
 import h5py
 import numpy as np
@@ -361,10 +362,15 @@ class SnapshotWriter:
     ``<stem>.xdmf`` up to date. ``body_rows``: how body rows are written
     collectively, one of :data:`BODY_STRATEGIES` (default "auto"; the others
     exist for benchmarks/bench_snapshot.py). ``parallel``: None (decide: mpio
-    when usable), or False to force the part-file path.
+    when usable), or False to force the part-file path. ``collective``: MPI-IO
+    transfer mode of the mpio path (True: collective, the default; False:
+    independent, for benchmarks). ``last_timing`` holds the seconds spent in
+    the phases of the last snapshot (rows, exchange, open, metadata, data,
+    close, xdmf; mpio path).
     """
 
-    def __init__(self, path, sim, contacts=False, mode="w", xdmf=True, body_rows="auto", parallel=None):
+    def __init__(self, path, sim, contacts=False, mode="w", xdmf=True, body_rows="auto", parallel=None,
+                 collective=True):
         if mode not in ("w", "a"):
             raise ValueError(f"SnapshotWriter: mode must be 'w' or 'a', got {mode!r}")
         if body_rows not in BODY_STRATEGIES:
@@ -397,7 +403,8 @@ class SnapshotWriter:
         self._dxpl = None
         if self.kind == "mpio":
             self._dxpl = h5p.create(h5p.DATASET_XFER)
-            self._dxpl.set_dxpl_mpio(h5fd.MPIO_COLLECTIVE)
+            self._dxpl.set_dxpl_mpio(h5fd.MPIO_COLLECTIVE if collective else h5fd.MPIO_INDEPENDENT)
+        self.last_timing: dict = {}
         self.entries: list[dict] = []     # per snapshot: index, time, step, bodies, spheres, contacts
         self.last_strategy = None
         self._init_files(mode, sim)
@@ -523,7 +530,9 @@ class SnapshotWriter:
         self.index += 1
         if self.rank == 0 and self.xdmf_path is not None:
             from pardem.io.xdmf import write_xdmf
+            t = time.perf_counter()
             write_xdmf(self.xdmf_path, os.path.basename(self.path), self.entries)
+            self.last_timing["xdmf"] = time.perf_counter() - t
         return entry["index"]
 
     @staticmethod
@@ -554,12 +563,25 @@ class SnapshotWriter:
         from mpi4py import MPI
         comm = self.comm
         bodies = groups[0][2]
+        specs = groups[0][1]
+        clock = [time.perf_counter()]
+        timing = self.last_timing = {}
+
+        def lap(what):
+            now = time.perf_counter()
+            timing[what] = timing.get(what, 0.0) + now - clock[0]
+            clock[0] = now
+
         rows, total = global_rows(comm, bodies["id"])
         strategy = self.body_rows
         if strategy == "auto":
             n_runs = comm.allreduce(int(row_runs(rows)[0].size), op=MPI.MAX)
             strategy = "runs" if n_runs <= RUNS_LIMIT else "redistribute"
         self.last_strategy = strategy
+        if total and strategy == "redistribute":
+            lap("rows")
+            lo, block = redistribute_rows(comm, rows, total, [bodies[d[0]] for d in specs])
+            lap("exchange")
         local = np.array([len(next(iter(arrs.values()))) for _, _, arrs in groups[1:]], np.int64)
         offsets = np.zeros_like(local)
         totals = np.zeros_like(local)
@@ -568,19 +590,21 @@ class SnapshotWriter:
             offsets[:] = 0
         comm.Allreduce(local, totals, op=MPI.SUM)
         self._counts(entry, ([total] + totals.tolist() + [0])[:3])
-        with self._open_master("r+") as f:
+        lap("rows")
+        f = self._open_master("r+")
+        lap("open")
+        with f:
             self._write_templates(f, sim)
             g = f.create_group(name)
             self._snapshot_attrs(g, entry, "id")
             # bodies
-            specs = groups[0][1]
             dsets = {}
             for dname, dt, tail, units in specs:
                 dsets[dname] = g.create_dataset(dname, (total,) + tail, dtype=dt, fill_time="never")
                 self._units(dsets[dname], units)
+            lap("metadata")
             if total:
                 if strategy == "redistribute":
-                    lo, block = redistribute_rows(comm, rows, total, [bodies[d[0]] for d in specs])
                     for (dname, _, tail, _), data in zip(specs, block):
                         _write(dsets[dname], self._dxpl, data, lambda s, t=tail, n=len(data): _select_block(s, lo, n, t))
                 elif strategy == "runs":
@@ -591,14 +615,18 @@ class SnapshotWriter:
                 else:
                     for dname, _, tail, _ in specs:
                         _write(dsets[dname], self._dxpl, bodies[dname], lambda s, t=tail: _select_points(s, rows, t))
+            lap("data")
             # spheres, contacts: one block per rank
             for (sub, specs, arrs), lo, n, tot in zip(groups[1:], offsets.tolist(), local.tolist(), totals.tolist()):
                 sg = g.create_group(sub)
                 for dname, dt, tail, units in specs:
                     d = sg.create_dataset(dname, (tot,) + tail, dtype=dt, fill_time="never")
                     self._units(d, units)
+                    lap("metadata")
                     if tot:
                         _write(d, self._dxpl, arrs[dname], lambda s, t=tail: _select_block(s, lo, n, t))
+                    lap("data")
+        lap("close")
 
     def _write_parts(self, name, groups, entry, sim):
         comm = self.comm
