@@ -8,6 +8,7 @@ Applied to a resolved configuration by :func:`apply` when it has a
     radius = 0.00375             # R (m): the coarse-grained radius
     adhesion_exponent = 2.0      # f0 scales as s^p (2: quadratic; 1 and 3 for comparison)
     scale_stiffness = true       # k1, k2, k_t, kadh (linear: kn, kt) scale as s
+    scale_adhesion = true        # false: f0 unchanged (the study's "unscaled" and "stiffness only" runs)
 
 Unchanged: density, friction, rolling friction, restitution, exponents.
 Lengths of species (radius, diameter, clump spheres) scale by s; particle
@@ -26,7 +27,7 @@ import math
 from pardem.config import ConfigError
 
 SCALING = {"reference_radius": ("num", None), "radius": ("num", None), "adhesion_exponent": ("num", 2.0),
-           "scale_stiffness": ("bool", True)}
+           "scale_stiffness": ("bool", True), "scale_adhesion": ("bool", True)}
 
 STIFFNESS_KEYS = ("k1", "k2", "kadh", "kn", "kt")
 
@@ -51,14 +52,14 @@ def check_table(table: dict) -> dict:
     return t
 
 
-def scale_contact(c: dict, s: float, p: float, scale_stiffness: bool) -> dict:
+def scale_contact(c: dict, s: float, p: float, scale_stiffness: bool, scale_adhesion: bool = True) -> dict:
     """One ``[[contacts]]`` entry scaled (SPEC §4 table)."""
     c = dict(c)
     if c["model"] in ("linear", "eepa") and scale_stiffness:
         for key in STIFFNESS_KEYS:
             if key in c and c[key] is not None:
                 c[key] = c[key] * s
-    if c["model"] == "eepa" and "f0" in c:
+    if c["model"] == "eepa" and "f0" in c and scale_adhesion:
         c["f0"] = c["f0"] * s**p
     return c
 
@@ -70,7 +71,8 @@ def apply(cfg: dict, min_particles_across: int = 4) -> dict:
     p = table["adhesion_exponent"]
     out = copy.deepcopy(cfg)
     out["scaling"] = dict(table, factor=s)
-    out["contacts"] = [scale_contact(c, s, p, table["scale_stiffness"]) for c in cfg["contacts"]]
+    out["contacts"] = [scale_contact(c, s, p, table["scale_stiffness"], table["scale_adhesion"])
+                       for c in cfg["contacts"]]
     largest = 0.0
     for name, sp in out["species"].items():
         for key in ("radius", "diameter"):

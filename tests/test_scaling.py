@@ -50,11 +50,15 @@ def test_critical_time_step_scales_linearly():
     assert t1 / t0 == pytest.approx(1.5, rel=1e-12)
 
 
-def test_unscaled_stiffness_option():
+def test_unscaled_stiffness_and_adhesion_options():
     raw = _raw()
     raw["scaling"] = {"reference_radius": 0.001, "radius": 0.002, "scale_stiffness": False}
-    cg = config.validate(raw)
+    cg = config.validate(copy.deepcopy(raw))
     assert cg["contacts"][0]["k1"] == 1000.0 and cg["contacts"][0]["f0"] == pytest.approx(-0.0005 * 4)
+    raw["scaling"]["scale_adhesion"] = False
+    cg = config.validate(raw)
+    assert cg["contacts"][0]["k1"] == 1000.0 and cg["contacts"][0]["f0"] == -0.0005
+    assert cg["species"]["grain"]["radius"] == pytest.approx(0.001)
 
 
 @pytest.mark.parametrize("table,fragment", [

@@ -119,7 +119,7 @@ def expand(raw: dict) -> tuple[dict, dict]:
     solid = uni["count"] * volume
     width = uni["mould_diameter"] if geometry == "cylinder" else min(lx, ly)
     mould_h = uni.get("mould_height") or 6.0 * width
-    fill_h = uni.get("fill_height") or solid / (0.30 * area)
+    fill_h = uni.get("fill_height") or solid / (0.25 * area)   # random insertion reaches ~0.3
     if fill_h > mould_h:
         raise ConfigError(f"uniaxial.count: {uni['count']} particles cannot be rained into the "
                           f"{'mould' if geometry == 'cylinder' else 'box'}: they need a fill region "
