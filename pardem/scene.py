@@ -284,6 +284,15 @@ def run_scene(cfg: dict, out_dir: str, steps=None, until=None, comm=None, overwr
     total = steps if steps is not None else int(math.ceil(until / dt - 1e-9))
     progress = Progress("run", total, enabled=(rank == 0))
     interval = run["log_interval"]
+    snap_every = out.get("snapshot_interval", 0)
+    writer = None
+    if snap_every:
+        from pardem.io.snapshot import SnapshotWriter, sim_series
+        writer = SnapshotWriter(os.path.join(out_dir, "output.h5"), sim, contacts=out.get("contacts", False),
+                                mode="a" if restart is not None and os.path.exists(
+                                    os.path.join(out_dir, "output.h5")) else "w")
+        if restart is None:
+            writer.write_snapshot(sim)
     ck_every = out.get("checkpoint_interval", 0)
     ck_minutes = out.get("checkpoint_minutes", 0.0)
     last_ck = time.perf_counter()
@@ -295,11 +304,16 @@ def run_scene(cfg: dict, out_dir: str, steps=None, until=None, comm=None, overwr
             chunk = min(interval, total - sim.step_count, 200)
             if ck_every:
                 chunk = min(chunk, ck_every - sim.step_count % ck_every)
+            if snap_every:
+                chunk = min(chunk, snap_every - sim.step_count % snap_every)
             if scene.inserting:
                 nxt = min(p["next_time"] for p in scene.pending if p["remaining"] > 0)
                 chunk = max(1, min(chunk, int(math.ceil((nxt - sim.time) / dt - 1e-9))))
             sim.run(steps=chunk)
             scene.insert_due()
+            if writer is not None and (sim.step_count % snap_every == 0 or sim.step_count >= total):
+                writer.write_snapshot(sim)
+                writer.append_series("run", sim_series(sim))
             if sim.step_count % interval < chunk or sim.step_count >= total:
                 contacts = sim.contacts
                 progress.update(sim.step_count, sim.time,

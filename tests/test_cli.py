@@ -76,3 +76,16 @@ def test_check_command_reports_time_step_and_inertial_number():
     assert all(s["inertial_number"] > 0 for s in rep["stages"]) and rep["estimated_wall_time_s"] > 0
     r = _pardem("check", "tests/data/uniaxial_tiny.toml", "--set", "simulation.dt_fraction=0.6")
     assert r.returncode == 0 and "too large" in r.stdout
+
+
+def test_run_writes_snapshots_matching_final_state(tmp_path):
+    from pardem.io import list_snapshots, read_snapshot
+    from pardem.scene import read_state
+    out = tmp_path / "snap"
+    r = _pardem("run", "tests/data/compaction_small.toml", "--out", str(out), "--steps", "400",
+                "--set", "output.snapshot_interval=200")
+    assert r.returncode == 0, r.stderr
+    assert len(list_snapshots(out / "output.h5")) == 3            # steps 0, 200, 400
+    snap, state = read_snapshot(out / "output.h5", -1), read_state(out)
+    assert np.array_equal(snap["id"], state["id"]) and np.array_equal(snap["position"], state["position"])
+    assert (out / "output.xdmf").exists()
