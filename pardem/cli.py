@@ -221,6 +221,34 @@ def _cmd_check(args):
     return 0
 
 
+def _args_submit(p):
+    p.add_argument("workflow", help="uniaxial (fill, level array, collect), scaling (array over --sweep/--list, "
+                                    "collect) or run (one scene, requeued until done)")
+    p.add_argument("config", help="scene or uniaxial preset TOML file")
+    p.add_argument("--profile", metavar="SITE.toml", help="site profile: partition (required), account, qos, modules, "
+                                                          "nodes, ranks_per_node, time_limit, signal_seconds, extra_sbatch")
+    p.add_argument("--dry-run", action="store_true", help="print the generated job scripts, submit nothing")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY.PATH=VALUE",
+                   help="configuration override passed to every job (repeatable)")
+    p.add_argument("--name", help="job name and runs/<name>/ directory (default: the config file's stem)")
+    p.add_argument("--sweep", action="append", default=[], metavar="KEY.PATH=V1,V2,...",
+                   help="scaling: one task per combination of the values (repeatable: Cartesian product)")
+    p.add_argument("--list", dest="list_file", metavar="FILE",
+                   help="scaling: one task per line of overrides (KEY.PATH=VALUE words; ranks=N)")
+
+
+def _cmd_submit(args):
+    import sys
+    from pardem.submit import submit
+    try:
+        submit(args.workflow, args.config, profile_path=args.profile, dry_run=args.dry_run,
+               overrides=args.overrides, name=args.name, sweeps=args.sweep, list_file=args.list_file)
+    except ValueError as exc:             # SubmitError, ConfigError: one line, nothing submitted
+        print(f"pardem: error: {exc}", file=sys.stderr, flush=True)
+        return 2
+    return 0
+
+
 # name -> (handler, one-line help, add_arguments or None)
 COMMANDS = {
     "info": (_cmd_info, "print versions, MPI library, parallel HDF5 status, ranks", _args_info),
@@ -229,6 +257,7 @@ COMMANDS = {
     "collect": (_cmd_collect, "gather uniaxial levels run as separate jobs into one flow function", _args_collect),
     "curve": (_cmd_curve, "drive one contact through an overlap history (calibration)", _args_curve),
     "inspect": (_cmd_inspect, "list the snapshots, series and attributes of a snapshot file", _args_inspect),
+    "submit": (_cmd_submit, "submit a workflow (uniaxial, scaling, run) to Slurm from a site profile", _args_submit),
 }
 
 
