@@ -367,12 +367,13 @@ def write_state_parts(sim, directory: str):
     """Final state, one part file per rank (owned rows, no gather): ``state/rank<k>.npz``.
 
     Holds ids, positions, velocities, angular velocities and momenta, orientations,
-    and the contact history of the pairs whose first element is owned. Read back
+    and the contact history of the touching pairs whose first element is owned (pairs
+    merely listed within the skin depend on when the list was built). Read back
     with :func:`read_state`, which merges the parts in global-id order."""
     os.makedirs(directory, exist_ok=True)
     n = sim.n_bodies
     v = sim.verlet
-    own = v.pair_i < sim.n_elem_owned if v is not None else np.zeros(0, bool)
+    own = (v.pair_i < sim.n_elem_owned) & (sim.pair_overlap > 0) if v is not None else np.zeros(0, bool)
     np.savez(os.path.join(directory, f"rank{sim.domain.rank}.npz"), size=sim.domain.size,
              id=sim.body_gid[:n], position=sim.body_pos[:n], velocity=sim.body_vel[:n],
              angular_velocity=sim.body_omega[:n], angular_momentum=sim.body_angmom[:n],
