@@ -298,7 +298,8 @@ def profile(sim, reps=300):
     towards the rebuild. Robust to kernel signature changes."""
     import pardem.engine as eng
 
-    names = [k for k in ("pair_forces", "wall_forces", "add_gravity", "kick", "drift", "angular_velocity",
+    names = [k for k in ("pair_forces", "wall_forces", "wall_forces_listed", "build_wall_list", "add_gravity",
+                         "kick", "kick_drift", "drift", "angular_velocity",
                          "place_elements", "max_displacement_sq", "remap_history") if hasattr(eng, k)]
     acc = {k: 0.0 for k in names}
     acc["_rebuild"] = 0.0
@@ -475,9 +476,11 @@ def main(argv=None):
         labels = {"pair_forces": "pair_forces", "wall_forces": "wall_forces (all spheres x 2 planes)",
                   "_rebuild": f"rebuild: wrap + verlet.build + remap ({prof['calls']['_rebuild']} calls)",
                   "max_displacement_sq": "rebuild check (max displacement)"}
-        integ = sum(prof.get(k, 0.0) for k in ("kick", "drift", "angular_velocity", "place_elements"))
-        rows = [(labels.get(k, k), prof[k]) for k in ("pair_forces", "wall_forces", "_rebuild",
-                                                        "max_displacement_sq", "add_gravity") if k in prof]
+        integ = sum(prof.get(k, 0.0) for k in ("kick", "kick_drift", "drift", "angular_velocity", "place_elements"))
+        labels["wall_forces_listed"] = "wall_forces (wall list)"
+        rows = [(labels.get(k, k), prof[k]) for k in ("pair_forces", "wall_forces", "wall_forces_listed",
+                                                        "_rebuild", "max_displacement_sq", "add_gravity")
+                if k in prof]
         rows.insert(2, ("integration: kick x2, drift, omega, place", integ))
         rest = step_s - sum(v for _, v in rows)
         rows.append(("rest (Python step loop, bookkeeping, checks)", rest))

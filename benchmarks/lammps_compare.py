@@ -221,7 +221,8 @@ def run_pardem(data_path, ranks, steps, model, order, mpirun):
 def rusage_wrap(cmd):
     """Command that runs ``cmd`` and prints the peak RSS (kB) of its largest descendant."""
     code = ("import resource,subprocess,sys;r=subprocess.run(sys.argv[1:]).returncode;"
-            "print('MAXRSS_KB',resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss);sys.exit(r)")
+            "u=resource.getrusage(resource.RUSAGE_CHILDREN);"
+            "print('MAXRSS_KB',u.ru_maxrss);print('CPU_S',u.ru_utime+u.ru_stime);sys.exit(r)")
     return [sys.executable, "-c", code] + cmd
 
 
@@ -262,11 +263,13 @@ def run_lammps(lmp, mpirun, ranks, steps):
     builds = re.findall(r"Neighbor list builds = (\d+)", text)
     mem = re.findall(r"Per MPI rank memory allocation \(min/avg/max\) = ([0-9.]+) \| ([0-9.]+) \| ([0-9.]+)", text)
     maxrss = re.findall(r"MAXRSS_KB (\d+)", p.stdout)
+    cpu = re.findall(r"CPU_S ([0-9.eE+-]+)", p.stdout)
     alloc = float(mem[-1][1]) * 1024 * 1024 if mem else float("nan")
     return dict(loop_s=loop, ranks=procs, steps=nsteps, n=atoms, mps=atoms * nsteps / loop / 1e6,
                 rebuilds=int(builds[-1]) if builds else -1,
                 alloc_bytes_per_rank=alloc, alloc_per_particle=alloc / (atoms / procs),
-                peak_rss_bytes=int(maxrss[-1]) * 1024 if maxrss else -1)
+                peak_rss_bytes=int(maxrss[-1]) * 1024 if maxrss else -1,
+                cpu_s=float(cpu[-1]) if cpu else float("nan"))
 
 
 # ------------------------------------------------------------------ main
@@ -314,7 +317,7 @@ def main(argv=None):
                 L = run_lammps(lmp, mpirun, ranks, a.steps)
                 runs["lammps"].append(L)
                 log(f"  {ranks} rank(s) run {r + 1}: LAMMPS {L['loop_s']:6.2f} s  {L['mps']:6.2f} M p-steps/s  "
-                    f"builds {L['rebuilds']:3d}  mem {L['alloc_per_particle']:.0f} B/particle (alloc), "
+                    f"(CPU {L['cpu_s']:.2f} s, whole run)  builds {L['rebuilds']:3d}  mem {L['alloc_per_particle']:.0f} B/particle (alloc), "
                     f"peak RSS {L['peak_rss_bytes'] / 2**20:.0f} MiB")
             P = run_pardem(bed, ranks, a.steps, "linear", a.order, mpirun)
             runs["pardem"].append(P)
@@ -336,6 +339,9 @@ def main(argv=None):
             lm = [x["mps"] for x in runs["lammps"]]
             summ["lammps_mps_median"] = float(np.median(lm))
             summ["ratio_median"] = float(np.median([p_ / l_ for p_, l_ in zip(pm, lm)]))
+            # per CPU second (whole processes for LAMMPS incl. start-up and mpirun; timed loop for pardem)
+            summ["ratio_cpu_median"] = float(np.median([L_["cpu_s"] / P_["cpu_s"]
+                                                        for L_, P_ in zip(runs["lammps"], runs["pardem"])]))
             summ["lammps_rebuilds"] = runs["lammps"][-1]["rebuilds"]
             summ["lammps_mem_per_particle"] = runs["lammps"][-1]["alloc_per_particle"]
         if runs["pardem_eepa"]:
@@ -355,7 +361,8 @@ def main(argv=None):
         print(f"{ranks:5d} {lm:19.2f} {s['pardem_mps_median']:19.2f} {s.get('ratio_median', float('nan')):14.3f} "
               f"{s.get('lammps_rebuilds', -1):6d}/{s['pardem_rebuilds']:<6d} "
               f"{s.get('lammps_mem_per_particle', float('nan')):7.0f}/{s['pardem_mem_per_particle']:<7.0f} "
-              f"{s.get('eepa_over_linear', float('nan')):12.3f}")
+              f"{s.get('eepa_over_linear', float('nan')):12.3f}  (CPU-time ratio pardem/LAMMPS speed "
+              f"{s.get('ratio_cpu_median', float('nan')):.3f}, EEPA/linear CPU {s.get('eepa_over_linear_cpu', float('nan')):.3f})")
     print("(throughput: wall clock, median over runs; ratio: median of adjacent-run ratios; memory: LAMMPS "
           "'Per MPI rank memory allocation' / pardem peak RSS over the warm-JIT baseline, per particle of a rank)")
     os.makedirs(os.path.dirname(a.json), exist_ok=True)

@@ -31,12 +31,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from pardem.contact.forces import (N_STATS, STAT_CONTACTS, STAT_MAX_OVERLAP_RATIO, add_gravity,
-                                   empty_history, pair_forces, wall_forces)
+                                   build_wall_list, empty_history, linear_fast_row, pair_forces,
+                                   wall_forces_listed)
 from pardem.contact.models import (EEPA, HERTZ, LINEAR, P_K1, P_K2, P_KT, P_MODEL, P_MU,
                                    N_PARAMS)
 from pardem.decomposition.serial import SerialDomain
 from pardem.exact_sum import EXPANSION_SIZE
-from pardem.integrate.verlet import angular_velocity, drift, kick, place_elements
+from pardem.integrate.verlet import angular_velocity, kick, kick_drift, place_elements
 from pardem.neighbor.verlet import VerletList, max_displacement_sq, remap_history
 from pardem.particles.shapes import ClumpTemplate
 from pardem.walls.geometry import WALL_GEOM_SIZE
@@ -503,6 +504,38 @@ class Simulation:
         self.pair_history = new_hist
         self.pair_overlap = np.zeros(n)
         self.pair_fn = np.zeros(n)
+        self._box_len = self.box_hi - self.box_lo
+        # one linear row for every pair present here: pair_forces runs its hoisted loop (same bits)
+        mats = np.unique(self.elem_material).tolist()
+        idx = [int(self.mat_row[a, b]) for a in mats for b in mats]
+        self._pp_fast_row = -1 if not idx or min(idx) < 0 else \
+            linear_fast_row([self.params[r] for r in idx], idx[0])
+        # single-sphere bodies only (ghosts too): element row == body row, member at the centre
+        self._pp_spheres = bool(self.elem_gid.shape[0] == self.body_gid.shape[0] and not self.elem_offset.any())
+        self._build_wall_list()
+
+    def _build_wall_list(self):
+        """Element–wall candidates of the owned elements (part of _build_pairs_and_remap).
+
+        Valid while no element moves more than skin/2 from its last-build position (then at
+        most a skin from now) and no wall more than skin/2 from now: margin 2 skin. Spheres
+        left out are apart from the wall, so the forces are those of the all-pairs loop."""
+        m = self.n_elem_owned
+        w = len(self.walls)
+        if getattr(self, "_wall_list_elem", None) is None:
+            self._wall_list_elem = np.zeros(0, np.int64)
+            self._wall_list_wall = np.zeros(0, np.int64)
+        while True:
+            n = build_wall_list(m, self.elem_pos, self.elem_radius, self.wall_type, self.wall_geom,
+                                self.wall_shift, 2.0 * self.skin, self._wall_list_elem, self._wall_list_wall,
+                                self.wall_history)
+            if n <= self._wall_list_elem.shape[0]:
+                break
+            cap = min(int(1.5 * n) + 64, max(m * w, 1))
+            self._wall_list_elem = np.zeros(cap, np.int64)
+            self._wall_list_wall = np.zeros(cap, np.int64)
+        self._wall_list_n = n
+        self._wall_list_shift = self.wall_shift.copy()
 
     def _compute_forces(self):
         nb = self.n_bodies
@@ -511,15 +544,17 @@ class Simulation:
         self._stats[:] = 0.0
         add_gravity(self.body_force[:nb], self.body_mass[:nb], self.gravity[0], self.gravity[1], self.gravity[2])
         v = self.verlet
-        pair_forces(v.pair_i, v.pair_j, v.pair_shift, v.n, self.box_hi - self.box_lo, self.n_elem_owned,
+        pair_forces(v.pair_i, v.pair_j, v.pair_shift, v.n, self._box_len, self.n_elem_owned,
                     self.elem_pos, self.elem_radius, self.elem_body, self.elem_material,
                     self.body_pos, self.body_vel, self.body_omega, self.body_mass, self.body_inertia_scalar,
                     self.mat_row, self.params, self.pair_history, self.dt,
-                    self.body_force, self.body_torque, self.pair_overlap, self.pair_fn, self._stats)
+                    self.body_force, self.body_torque, self.pair_overlap, self.pair_fn, self._stats,
+                    self._pp_fast_row, self._pp_spheres)
         if len(self.walls):
             self.wall_partial_count[:] = 0
             self.wall_contacts[:] = 0
-            wall_forces(self.n_elem_owned, self.elem_pos, self.elem_radius, self.elem_body, self.elem_material,
+            wall_forces_listed(self._wall_list_elem, self._wall_list_wall, self._wall_list_n,
+                        self.elem_pos, self.elem_radius, self.elem_body, self.elem_material,
                         self.body_pos, self.body_vel, self.body_omega, self.body_mass, self.body_inertia_scalar,
                         self.wall_type, self.wall_geom, self.wall_shift, self.wall_vel, self.wall_active,
                         self.wall_material, self.mat_row, self.params, self.wall_history, self.dt,
@@ -550,7 +585,12 @@ class Simulation:
             self._rebuild()
         else:
             self.domain.refresh_ghosts(self)
-            place_elements(self.body_pos, self.body_quat, self.elem_body, self.elem_offset, self.elem_pos)
+            if self.elem_gid.shape[0] > m:     # ghost members (owned ones are placed above)
+                place_elements(self.body_pos, self.body_quat, self.elem_body[m:], self.elem_offset[m:],
+                               self.elem_pos[m:])
+            if len(self.walls) and max_displacement_sq(self.wall_shift, self._wall_list_shift) > \
+                    (0.5 * self.skin) ** 2:
+                self._build_wall_list()        # local: the list only decides which pairs are tested
 
     def setup(self):
         """Validate the scene and compute the initial forces (called by :meth:`run`)."""
@@ -581,11 +621,10 @@ class Simulation:
         t0 = time.perf_counter()
         for _ in range(n_steps):
             nb = self.n_bodies
-            kick(self.body_vel, self.body_angmom, self.body_force, self.body_torque, self.body_inv_mass, h, nb)
-            drift(self.body_pos, self.body_vel, self.body_quat, self.body_angmom, self.body_inertia,
-                  self.body_isotropic, dt, nb, self._lb)
-            angular_velocity(self.body_quat, self.body_angmom, self.body_inertia, self.body_isotropic,
-                             self.body_omega, nb)
+            # first half-kick, drift, omega from L: one sweep (same arithmetic as kick, drift, angular_velocity)
+            kick_drift(self.body_vel, self.body_angmom, self.body_force, self.body_torque, self.body_inv_mass,
+                       self.body_pos, self.body_quat, self.body_inertia, self.body_isotropic, self.body_omega,
+                       h, dt, nb, self._lb)
             for k, wall in enumerate(self.walls):
                 v = wall.motion.velocity(self.time, dt, self.wall_shift[k], self.wall_force[k])
                 self.wall_vel[k] = v

@@ -21,9 +21,10 @@ import math
 import numpy as np
 from numba import njit
 
-from pardem.contact.models import P_MU, P_MU_ROLL, normal_force, tangential_damping
+from pardem.contact.models import (LINEAR, P_DAMP, P_GAMMA_N, P_GAMMA_T, P_K1, P_KT, P_MODEL, P_MU, P_MU_ROLL,
+                                   normal_force, tangential_damping)
 from pardem.exact_sum import expansion_add
-from pardem.walls.geometry import wall_overlap
+from pardem.walls.geometry import wall_candidate, wall_overlap
 
 HIST_FT = 0
 HIST_PLASTIC = 3
@@ -133,7 +134,7 @@ def pair_forces(pair_i, pair_j, pair_shift, n_pairs, box_len, n_owned_elem,
                 elem_pos, elem_radius, elem_body, elem_material,
                 body_pos, body_vel, body_omega, body_mass, body_inertia,
                 mat_row, params, history, dt,
-                force, torque, pair_overlap, pair_fn, stats):
+                force, torque, pair_overlap, pair_fn, stats, fast_row=-1, spheres=False):
     """Accumulate particle–particle contact forces and torques on bodies (SPEC §2).
 
     ``pair_i, pair_j, pair_shift`` (element indices and periodic image, the
@@ -142,8 +143,23 @@ def pair_forces(pair_i, pair_j, pair_shift, n_pairs, box_len, n_owned_elem,
     (N), and updates ``stats`` (max δ/R and the number of touching pairs whose
     first element is owned, so that pairs seen by two ranks count once).
     Forces land on ghost rows too; the caller ignores them ("newton off").
+
+    ``fast_row`` >= 0 says that every pair uses that row of ``params`` and
+    that it is a linear spring–dashpot without rolling friction (see
+    :func:`linear_fast_row`): the loop then runs with the parameters hoisted,
+    doing exactly the arithmetic of :func:`resolve_contact` (same results,
+    bit for bit). ``spheres`` (with ``fast_row``) says that every element,
+    ghosts included, is a single-sphere body at its centre with element row
+    == body row.
     """
     use_history = history.shape[1] > 0
+    if fast_row >= 0:
+        _pair_forces_linear(pair_i, pair_j, pair_shift, n_pairs, box_len, n_owned_elem,
+                            elem_pos, elem_radius, elem_body, body_pos, body_vel, body_omega, body_mass,
+                            params[fast_row, P_K1], params[fast_row, P_KT], params[fast_row, P_DAMP],
+                            params[fast_row, P_GAMMA_N], params[fast_row, P_GAMMA_T], params[fast_row, P_MU],
+                            history, use_history, dt, force, torque, pair_overlap, pair_fn, stats, spheres)
+        return
     for k in range(n_pairs):
         i = pair_i[k]
         j = pair_j[k]
@@ -215,6 +231,216 @@ def pair_forces(pair_i, pair_j, pair_shift, n_pairs, box_len, n_owned_elem,
             stats[STAT_CONTACTS] += 1.0
 
 
+def linear_fast_row(rows_used, row_index) -> int:
+    """``row_index`` when the only parameter row in ``rows_used`` is linear without rolling
+    friction (the hoisted loop of :func:`pair_forces` applies), else -1."""
+    if row_index < 0 or len(rows_used) == 0:
+        return -1
+    r0 = rows_used[0]
+    for r in rows_used:
+        if not np.array_equal(r, r0):
+            return -1
+    if int(r0[P_MODEL]) != LINEAR or r0[P_MU_ROLL] != 0.0:
+        return -1
+    return int(row_index)
+
+
+@njit(cache=True)
+def _pair_forces_linear(pair_i, pair_j, pair_shift, n_pairs, box_len, n_owned_elem,
+                        elem_pos, elem_radius, elem_body, body_pos, body_vel, body_omega, body_mass,
+                        kn, kt, damp, gamma_n, gamma_t, mu, history, use_history, dt,
+                        force, torque, pair_overlap, pair_fn, stats, spheres):
+    """:func:`pair_forces` for one linear row without rolling friction (same arithmetic)."""
+    lx = box_len[0]
+    ly = box_len[1]
+    lz = box_len[2]
+    friction = use_history and mu > 0.0
+    max_ratio = stats[STAT_MAX_OVERLAP_RATIO]
+    n_contacts = stats[STAT_CONTACTS]
+    for k in range(n_pairs):
+        i = pair_i[k]
+        j = pair_j[k]
+        xi = elem_pos[i, 0]
+        yi = elem_pos[i, 1]
+        zi = elem_pos[i, 2]
+        dx = elem_pos[j, 0] + pair_shift[k, 0] * lx - xi
+        dy = elem_pos[j, 1] + pair_shift[k, 1] * ly - yi
+        dz = elem_pos[j, 2] + pair_shift[k, 2] * lz - zi
+        r_i = elem_radius[i]
+        r_j = elem_radius[j]
+        dist2 = dx * dx + dy * dy + dz * dz
+        rsum = r_i + r_j
+        if dist2 >= rsum * rsum:
+            pair_overlap[k] = rsum - math.sqrt(dist2)
+            pair_fn[k] = 0.0
+            if use_history:
+                history[k, 0] = 0.0
+                history[k, 1] = 0.0
+                history[k, 2] = 0.0
+                history[k, 3] = 0.0
+            continue
+        dist = math.sqrt(dist2)
+        delta = rsum - dist
+        nx = dx / dist
+        ny = dy / dist
+        nz = dz / dist
+        ci = r_i - 0.5 * delta
+        cj = r_j - 0.5 * delta
+        if spheres:
+            # element k is body k and sits at its centre: the lever arms are along n only
+            # (x_e - x_b = 0 exactly, so these are the general expressions, bit for bit)
+            bi = i
+            bj = j
+            aix = ci * nx
+            aiy = ci * ny
+            aiz = ci * nz
+            ajx = -(cj * nx)
+            ajy = -(cj * ny)
+            ajz = -(cj * nz)
+        else:
+            bi = elem_body[i]
+            bj = elem_body[j]
+            aix = xi - body_pos[bi, 0] + ci * nx
+            aiy = yi - body_pos[bi, 1] + ci * ny
+            aiz = zi - body_pos[bi, 2] + ci * nz
+            ajx = elem_pos[j, 0] - body_pos[bj, 0] - cj * nx
+            ajy = elem_pos[j, 1] - body_pos[bj, 1] - cj * ny
+            ajz = elem_pos[j, 2] - body_pos[bj, 2] - cj * nz
+        wix = body_omega[bi, 0]
+        wiy = body_omega[bi, 1]
+        wiz = body_omega[bi, 2]
+        wjx = body_omega[bj, 0]
+        wjy = body_omega[bj, 1]
+        wjz = body_omega[bj, 2]
+        vrx = body_vel[bi, 0] + wiy * aiz - wiz * aiy - body_vel[bj, 0] - (wjy * ajz - wjz * ajy)
+        vry = body_vel[bi, 1] + wiz * aix - wix * aiz - body_vel[bj, 1] - (wjz * ajx - wjx * ajz)
+        vrz = body_vel[bi, 2] + wix * aiy - wiy * aix - body_vel[bj, 2] - (wjx * ajy - wjy * ajx)
+        mi = body_mass[bi]
+        mj = body_mass[bj]
+        m_eff = mi * mj / (mi + mj)
+        # normal law (models.normal_force, LINEAR)
+        vn = vrx * nx + vry * ny + vrz * nz
+        if damp != 0.0:
+            beta = damp * math.sqrt(m_eff * kn) + gamma_n * m_eff
+        else:
+            beta = gamma_n * m_eff          # == 0 * sqrt(.) + gamma_n m*, bit for bit
+        fn = kn * delta + beta * vn
+        fx = -fn * nx
+        fy = -fn * ny
+        fz = -fn * nz
+        if use_history:
+            history[k, 3] = 0.0
+            if friction:
+                vtx = vrx - vn * nx
+                vty = vry - vn * ny
+                vtz = vrz - vn * nz
+                sx = history[k, 0]
+                sy = history[k, 1]
+                sz = history[k, 2]
+                old = math.sqrt(sx * sx + sy * sy + sz * sz)
+                if old > 0.0:
+                    sn = sx * nx + sy * ny + sz * nz
+                    sx -= sn * nx
+                    sy -= sn * ny
+                    sz -= sn * nz
+                    new = math.sqrt(sx * sx + sy * sy + sz * sz)
+                    if new > 0.0:
+                        scale = old / new
+                        sx *= scale
+                        sy *= scale
+                        sz *= scale
+                sx -= kt * vtx * dt
+                sy -= kt * vty * dt
+                sz -= kt * vtz * dt
+                limit = mu * abs(fn)
+                mag = math.sqrt(sx * sx + sy * sy + sz * sz)
+                if mag > limit:
+                    scale = limit / mag if mag > 0.0 else 0.0
+                    sx *= scale
+                    sy *= scale
+                    sz *= scale
+                    fx += sx
+                    fy += sy
+                    fz += sz
+                else:
+                    if damp != 0.0:
+                        beta_t = damp * math.sqrt(m_eff * kt) + gamma_t * m_eff
+                    else:
+                        beta_t = gamma_t * m_eff
+                    fx += sx - beta_t * vtx
+                    fy += sy - beta_t * vty
+                    fz += sz - beta_t * vtz
+                history[k, 0] = sx
+                history[k, 1] = sy
+                history[k, 2] = sz
+        force[bi, 0] += fx
+        force[bi, 1] += fy
+        force[bi, 2] += fz
+        force[bj, 0] -= fx
+        force[bj, 1] -= fy
+        force[bj, 2] -= fz
+        torque[bi, 0] += aiy * fz - aiz * fy + 0.0
+        torque[bi, 1] += aiz * fx - aix * fz + 0.0
+        torque[bi, 2] += aix * fy - aiy * fx + 0.0
+        torque[bj, 0] -= ajy * fz - ajz * fy - 0.0
+        torque[bj, 1] -= ajz * fx - ajx * fz - 0.0
+        torque[bj, 2] -= ajx * fy - ajy * fx - 0.0
+        pair_overlap[k] = delta
+        pair_fn[k] = fn
+        ratio = delta / min(r_i, r_j)
+        if ratio > max_ratio:
+            max_ratio = ratio
+        if i < n_owned_elem:
+            n_contacts += 1.0
+    stats[STAT_MAX_OVERLAP_RATIO] = max_ratio
+    stats[STAT_CONTACTS] = n_contacts
+
+
+@njit(cache=True, inline="always")
+def _wall_contact(i, w, elem_pos, elem_radius, elem_body, elem_material,
+                  body_pos, body_vel, body_omega, body_mass, body_inertia,
+                  wall_type, wall_geom, wall_shift, wall_vel, wall_material,
+                  mat_row, params, wall_history, use_history, dt,
+                  force, torque, wall_partials, wall_count, wall_contacts, stats):
+    """One element–wall contact of :func:`wall_forces` (element row i, wall w)."""
+    b = elem_body[i]
+    r_i = elem_radius[i]
+    delta, nx, ny, nz = wall_overlap(wall_type[w], wall_geom[w], wall_shift[w, 0], wall_shift[w, 1],
+                                     wall_shift[w, 2], elem_pos[i, 0], elem_pos[i, 1], elem_pos[i, 2], r_i)
+    if delta <= 0.0:
+        if use_history:
+            for c in range(wall_history.shape[2]):
+                wall_history[i, w, c] = 0.0
+        return
+    ci = r_i - 0.5 * delta
+    ax = elem_pos[i, 0] - body_pos[b, 0] + ci * nx
+    ay = elem_pos[i, 1] - body_pos[b, 1] + ci * ny
+    az = elem_pos[i, 2] - body_pos[b, 2] + ci * nz
+    wx = body_omega[b, 0]
+    wy = body_omega[b, 1]
+    wz = body_omega[b, 2]
+    vrx = body_vel[b, 0] + wy * az - wz * ay - wall_vel[w, 0]
+    vry = body_vel[b, 1] + wz * ax - wx * az - wall_vel[w, 1]
+    vrz = body_vel[b, 2] + wx * ay - wy * ax - wall_vel[w, 2]
+    row = params[mat_row[elem_material[i], wall_material[w]]]
+    fx, fy, fz, rix, riy, riz, _a, _b, _c, fn = resolve_contact(
+        row, delta, nx, ny, nz, vrx, vry, vrz, wx, wy, wz, body_mass[b], r_i,
+        r_i, 0.0, body_inertia[b], 0.0, wall_history[i], w, use_history, dt)
+    force[b, 0] += fx
+    force[b, 1] += fy
+    force[b, 2] += fz
+    torque[b, 0] += ay * fz - az * fy + rix
+    torque[b, 1] += az * fx - ax * fz + riy
+    torque[b, 2] += ax * fy - ay * fx + riz
+    wall_count[3 * w] = expansion_add(wall_partials[3 * w], wall_count[3 * w], -fx)
+    wall_count[3 * w + 1] = expansion_add(wall_partials[3 * w + 1], wall_count[3 * w + 1], -fy)
+    wall_count[3 * w + 2] = expansion_add(wall_partials[3 * w + 2], wall_count[3 * w + 2], -fz)
+    wall_contacts[w] += 1
+    ratio = delta / r_i
+    if ratio > stats[STAT_MAX_OVERLAP_RATIO]:
+        stats[STAT_MAX_OVERLAP_RATIO] = ratio
+
+
 @njit(cache=True)
 def wall_forces(n_owned_elem, elem_pos, elem_radius, elem_body, elem_material,
                 body_pos, body_vel, body_omega, body_mass, body_inertia,
@@ -228,51 +454,68 @@ def wall_forces(n_owned_elem, elem_pos, elem_radius, elem_body, elem_material,
     exert on wall w, component c, is accumulated exactly into the expansion
     ``wall_partials[3 w + c, :wall_count[3 w + c]]`` (pardem.exact_sum), so the
     total does not depend on the order of the terms or the number of ranks;
-    ``wall_contacts[w]`` counts the touching spheres.
+    ``wall_contacts[w]`` counts the touching spheres. Every element is tested
+    against every wall; :func:`wall_forces_listed` visits only the candidates
+    of a wall list (:func:`build_wall_list`) and gives the same results.
     """
-    n_elem = n_owned_elem
     n_wall = wall_type.shape[0]
     use_history = wall_history.shape[2] > 0
-    for i in range(n_elem):
-        b = elem_body[i]
-        r_i = elem_radius[i]
+    for i in range(n_owned_elem):
         for w in range(n_wall):
             if not wall_active[w]:
                 continue
-            delta, nx, ny, nz = wall_overlap(wall_type[w], wall_geom[w], wall_shift[w, 0], wall_shift[w, 1],
-                                             wall_shift[w, 2], elem_pos[i, 0], elem_pos[i, 1], elem_pos[i, 2], r_i)
-            if delta <= 0.0:
-                if use_history:
-                    for c in range(wall_history.shape[2]):
-                        wall_history[i, w, c] = 0.0
-                continue
-            ci = r_i - 0.5 * delta
-            ax = elem_pos[i, 0] - body_pos[b, 0] + ci * nx
-            ay = elem_pos[i, 1] - body_pos[b, 1] + ci * ny
-            az = elem_pos[i, 2] - body_pos[b, 2] + ci * nz
-            wx = body_omega[b, 0]
-            wy = body_omega[b, 1]
-            wz = body_omega[b, 2]
-            vrx = body_vel[b, 0] + wy * az - wz * ay - wall_vel[w, 0]
-            vry = body_vel[b, 1] + wz * ax - wx * az - wall_vel[w, 1]
-            vrz = body_vel[b, 2] + wx * ay - wy * ax - wall_vel[w, 2]
-            row = params[mat_row[elem_material[i], wall_material[w]]]
-            fx, fy, fz, rix, riy, riz, _a, _b, _c, fn = resolve_contact(
-                row, delta, nx, ny, nz, vrx, vry, vrz, wx, wy, wz, body_mass[b], r_i,
-                r_i, 0.0, body_inertia[b], 0.0, wall_history[i], w, use_history, dt)
-            force[b, 0] += fx
-            force[b, 1] += fy
-            force[b, 2] += fz
-            torque[b, 0] += ay * fz - az * fy + rix
-            torque[b, 1] += az * fx - ax * fz + riy
-            torque[b, 2] += ax * fy - ay * fx + riz
-            wall_count[3 * w] = expansion_add(wall_partials[3 * w], wall_count[3 * w], -fx)
-            wall_count[3 * w + 1] = expansion_add(wall_partials[3 * w + 1], wall_count[3 * w + 1], -fy)
-            wall_count[3 * w + 2] = expansion_add(wall_partials[3 * w + 2], wall_count[3 * w + 2], -fz)
-            wall_contacts[w] += 1
-            ratio = delta / r_i
-            if ratio > stats[STAT_MAX_OVERLAP_RATIO]:
-                stats[STAT_MAX_OVERLAP_RATIO] = ratio
+            _wall_contact(i, w, elem_pos, elem_radius, elem_body, elem_material,
+                          body_pos, body_vel, body_omega, body_mass, body_inertia,
+                          wall_type, wall_geom, wall_shift, wall_vel, wall_material,
+                          mat_row, params, wall_history, use_history, dt,
+                          force, torque, wall_partials, wall_count, wall_contacts, stats)
+
+
+@njit(cache=True)
+def build_wall_list(n_owned_elem, elem_pos, elem_radius, wall_type, wall_geom, wall_shift, margin,
+                    list_elem, list_wall, wall_history):
+    """Element–wall candidates: every (element, wall) that may touch while no element and no
+    wall has moved more than ``margin`` (m, combined) since this build.
+
+    Writes up to ``list_elem.shape[0]`` entries in (element, wall) order and returns the
+    number of candidates (re-call with larger buffers when it exceeds the capacity). The
+    history of non-candidates is zeroed (they are apart, as :func:`wall_forces` would find).
+    """
+    n_wall = wall_type.shape[0]
+    cap = list_elem.shape[0]
+    use_history = wall_history.shape[2] > 0
+    n = 0
+    for i in range(n_owned_elem):
+        for w in range(n_wall):
+            if wall_candidate(wall_type[w], wall_geom[w], wall_shift[w, 0], wall_shift[w, 1], wall_shift[w, 2],
+                              elem_pos[i, 0], elem_pos[i, 1], elem_pos[i, 2], elem_radius[i], margin):
+                if n < cap:
+                    list_elem[n] = i
+                    list_wall[n] = w
+                n += 1
+            elif use_history:
+                for c in range(wall_history.shape[2]):
+                    wall_history[i, w, c] = 0.0
+    return n
+
+
+@njit(cache=True)
+def wall_forces_listed(list_elem, list_wall, n_list, elem_pos, elem_radius, elem_body, elem_material,
+                       body_pos, body_vel, body_omega, body_mass, body_inertia,
+                       wall_type, wall_geom, wall_shift, wall_vel, wall_active, wall_material,
+                       mat_row, params, wall_history, dt,
+                       force, torque, wall_partials, wall_count, wall_contacts, stats):
+    """:func:`wall_forces` over the first ``n_list`` candidates of :func:`build_wall_list`."""
+    use_history = wall_history.shape[2] > 0
+    for q in range(n_list):
+        w = list_wall[q]
+        if not wall_active[w]:
+            continue
+        _wall_contact(list_elem[q], w, elem_pos, elem_radius, elem_body, elem_material,
+                      body_pos, body_vel, body_omega, body_mass, body_inertia,
+                      wall_type, wall_geom, wall_shift, wall_vel, wall_material,
+                      mat_row, params, wall_history, use_history, dt,
+                      force, torque, wall_partials, wall_count, wall_contacts, stats)
 
 
 @njit(cache=True)

@@ -92,6 +92,62 @@ def body_to_world(q, vx, vy, vz):
 
 
 @njit(cache=True)
+def _rotate_sphere(quat, b, wx, wy, wz, dt):
+    """q_b <- dq(ω Δt) q_b, renormalised: exact rotation of a sphere by ω about a world axis.
+
+    dq = (cos(|ω|Δt/2), sin(|ω|Δt/2) ω/|ω|). Small angles (|ω|Δt/2 < 0.01, the usual
+    case) use the Taylor series of cos x and sin x / x to the x^8 term (truncation error
+    < 3e-22 relative, below round-off) and need no square root; the renormalisation of a
+    quaternion whose norm is 1 to round-off is one Newton step, (3 - |q|²)/2."""
+    wm2 = wx * wx + wy * wy + wz * wz
+    if wm2 == 0.0:
+        return
+    x2 = (0.25 * dt * dt) * wm2
+    if x2 < 1e-4:
+        s = (0.5 * dt) * (1.0 - x2 * (1.0 / 6.0 - x2 * (1.0 / 120.0 - x2 * (1.0 / 5040.0))))
+        c = 1.0 - x2 * (0.5 - x2 * (1.0 / 24.0 - x2 * (1.0 / 720.0 - x2 * (1.0 / 40320.0))))
+    else:
+        wm = math.sqrt(wm2)
+        s = math.sin(0.5 * wm * dt) / wm
+        c = math.cos(0.5 * wm * dt)
+    dw, dx, dy, dz = c, s * wx, s * wy, s * wz
+    w0, x0, y0, z0 = quat[b, 0], quat[b, 1], quat[b, 2], quat[b, 3]
+    q0 = dw * w0 - dx * x0 - dy * y0 - dz * z0
+    q1 = dw * x0 + dx * w0 + dy * z0 - dz * y0
+    q2 = dw * y0 - dx * z0 + dy * w0 + dz * x0
+    q3 = dw * z0 + dx * y0 - dy * x0 + dz * w0
+    n2 = q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3
+    if abs(n2 - 1.0) < 1e-6:
+        inv = 1.5 - 0.5 * n2          # 1/sqrt(n2) to O((n2 - 1)^2)
+    else:
+        inv = 1.0 / math.sqrt(n2)
+    quat[b, 0] = q0 * inv
+    quat[b, 1] = q1 * inv
+    quat[b, 2] = q2 * inv
+    quat[b, 3] = q3 * inv
+
+
+@njit(cache=True)
+def _rotate_clump(q, lb, l0, l1, l2, i0, i1, i2, dt):
+    """DLM splitting x(h/2) y(h/2) z(h) y(h/2) x(h/2) of a clump's free rotation (q, lb in place)."""
+    lx, ly, lz = world_to_body(q, l0, l1, l2)
+    lb[0] = lx
+    lb[1] = ly
+    lb[2] = lz
+    h = 0.5 * dt
+    _rotate_body_axis(q, lb, 0, h * lb[0] / i0)
+    _rotate_body_axis(q, lb, 1, h * lb[1] / i1)
+    _rotate_body_axis(q, lb, 2, dt * lb[2] / i2)
+    _rotate_body_axis(q, lb, 1, h * lb[1] / i1)
+    _rotate_body_axis(q, lb, 0, h * lb[0] / i0)
+    norm = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    q[0] /= norm
+    q[1] /= norm
+    q[2] /= norm
+    q[3] /= norm
+
+
+@njit(cache=True)
 def drift(pos, vel, quat, angmom, inertia, isotropic, dt, n, lb):
     """x += Δt v; orientation advanced by Δt with L fixed (free rotation), first n bodies.
 
@@ -102,41 +158,49 @@ def drift(pos, vel, quat, angmom, inertia, isotropic, dt, n, lb):
         pos[b, 0] += dt * vel[b, 0]
         pos[b, 1] += dt * vel[b, 1]
         pos[b, 2] += dt * vel[b, 2]
-        q = quat[b]
         if isotropic[b]:
             inv_i = 1.0 / inertia[b, 0]
-            wx = angmom[b, 0] * inv_i
-            wy = angmom[b, 1] * inv_i
-            wz = angmom[b, 2] * inv_i
-            wm = math.sqrt(wx * wx + wy * wy + wz * wz)
-            if wm == 0.0:
-                continue
-            half = 0.5 * wm * dt
-            s = math.sin(half) / wm
-            c = math.cos(half)
-            dw, dx, dy, dz = c, s * wx, s * wy, s * wz
-            w0, x0, y0, z0 = q[0], q[1], q[2], q[3]
-            # q <- dq * q (rotation about a world axis)
-            q[0] = dw * w0 - dx * x0 - dy * y0 - dz * z0
-            q[1] = dw * x0 + dx * w0 + dy * z0 - dz * y0
-            q[2] = dw * y0 - dx * z0 + dy * w0 + dz * x0
-            q[3] = dw * z0 + dx * y0 - dy * x0 + dz * w0
+            _rotate_sphere(quat, b, angmom[b, 0] * inv_i, angmom[b, 1] * inv_i, angmom[b, 2] * inv_i, dt)
         else:
-            lx, ly, lz = world_to_body(q, angmom[b, 0], angmom[b, 1], angmom[b, 2])
-            lb[0] = lx
-            lb[1] = ly
-            lb[2] = lz
-            h = 0.5 * dt
-            _rotate_body_axis(q, lb, 0, h * lb[0] / inertia[b, 0])
-            _rotate_body_axis(q, lb, 1, h * lb[1] / inertia[b, 1])
-            _rotate_body_axis(q, lb, 2, dt * lb[2] / inertia[b, 2])
-            _rotate_body_axis(q, lb, 1, h * lb[1] / inertia[b, 1])
-            _rotate_body_axis(q, lb, 0, h * lb[0] / inertia[b, 0])
-        norm = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-        q[0] /= norm
-        q[1] /= norm
-        q[2] /= norm
-        q[3] /= norm
+            _rotate_clump(quat[b], lb, angmom[b, 0], angmom[b, 1], angmom[b, 2],
+                          inertia[b, 0], inertia[b, 1], inertia[b, 2], dt)
+
+
+@njit(cache=True)
+def kick_drift(vel, angmom, force, torque, inv_mass, pos, quat, inertia, isotropic, omega, half_dt, dt, n, lb):
+    """:func:`kick` by half_dt, then :func:`drift` by dt, then :func:`angular_velocity`, in one
+    sweep over the first n bodies (each body's arithmetic is that of the three kernels)."""
+    for b in range(n):
+        s = half_dt * inv_mass[b]
+        vel[b, 0] += s * force[b, 0]
+        vel[b, 1] += s * force[b, 1]
+        vel[b, 2] += s * force[b, 2]
+        l0 = angmom[b, 0] + half_dt * torque[b, 0]
+        l1 = angmom[b, 1] + half_dt * torque[b, 1]
+        l2 = angmom[b, 2] + half_dt * torque[b, 2]
+        angmom[b, 0] = l0
+        angmom[b, 1] = l1
+        angmom[b, 2] = l2
+        pos[b, 0] += dt * vel[b, 0]
+        pos[b, 1] += dt * vel[b, 1]
+        pos[b, 2] += dt * vel[b, 2]
+        if isotropic[b]:
+            inv_i = 1.0 / inertia[b, 0]
+            wx = l0 * inv_i
+            wy = l1 * inv_i
+            wz = l2 * inv_i
+            _rotate_sphere(quat, b, wx, wy, wz, dt)
+            omega[b, 0] = wx
+            omega[b, 1] = wy
+            omega[b, 2] = wz
+        else:
+            q = quat[b]
+            _rotate_clump(q, lb, l0, l1, l2, inertia[b, 0], inertia[b, 1], inertia[b, 2], dt)
+            lx, ly, lz = world_to_body(q, l0, l1, l2)
+            ox, oy, oz = body_to_world(q, lx / inertia[b, 0], ly / inertia[b, 1], lz / inertia[b, 2])
+            omega[b, 0] = ox
+            omega[b, 1] = oy
+            omega[b, 2] = oz
 
 
 @njit(cache=True)

@@ -104,3 +104,47 @@ def wall_overlap(wtype, geom, sx, sy, sz, cx, cy, cz, radius):
         ny = ca * qy / rho - sa * ay
         nz = ca * qz / rho - sa * az
         return delta, nx, ny, nz
+
+
+@njit(cache=True)
+def wall_candidate(wtype, geom, sx, sy, sz, cx, cy, cz, radius, margin):
+    """True unless the sphere stays out of contact with the wall while the sphere and the
+    wall together move by at most ``margin`` (m): a conservative test for wall lists.
+
+    Every distance used is 1-Lipschitz in the sphere centre (plane distance, axial
+    coordinate, distance to the axis, distance to the cone surface), so widening each
+    bound of :func:`wall_overlap` by ``margin`` keeps every sphere that can touch.
+    """
+    px = geom[0] + sx
+    py = geom[1] + sy
+    pz = geom[2] + sz
+    ax = geom[3]
+    ay = geom[4]
+    az = geom[5]
+    rx = cx - px
+    ry = cy - py
+    rz = cz - pz
+    if wtype == PLANE:
+        # disk and orifice limits ignored (conservative); rim contacts have |d| < radius
+        d = rx * ax + ry * ay + rz * az
+        return d < radius + margin and d >= -0.5 * radius - margin
+    elif wtype == CYLINDER:
+        h = rx * ax + ry * ay + rz * az
+        if h < geom[7] - margin or h > geom[8] + margin:
+            return False
+        qx = rx - h * ax
+        qy = ry - h * ay
+        qz = rz - h * az
+        rho = math.sqrt(qx * qx + qy * qy + qz * qz)
+        return radius + rho - geom[6] > -margin
+    elif wtype == CONE:
+        h = rx * ax + ry * ay + rz * az
+        if h < geom[7] - margin or h > geom[8] + margin:
+            return False
+        qx = rx - h * ax
+        qy = ry - h * ay
+        qz = rz - h * az
+        rho = math.sqrt(qx * qx + qy * qy + qz * qz)
+        d = rho * math.cos(geom[6]) - h * math.sin(geom[6])
+        return radius + d > -margin
+    return True
