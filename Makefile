@@ -10,8 +10,8 @@ export OMPI_ALLOW_RUN_AS_ROOT := 1
 export OMPI_ALLOW_RUN_AS_ROOT_CONFIRM := 1
 endif
 
-# ---- default job of `make run` (placeholder: the real demo replaces this line) ----
-RUN_CMD = $(MPIRUN) -n 2 --oversubscribe $(VENV)/bin/pardem info && echo "make run: placeholder job: ran '$(MPIRUN) -n 2 $(VENV)/bin/pardem info' only (environment report); no DEM simulation yet"
+# ---- default job of `make run`: the uniaxial demo on 2 ranks (experiments/uniaxial/demo.toml) ----
+RUN_CMD = $(MPIRUN) -n 2 --oversubscribe $(VENV)/bin/pardem run experiments/uniaxial/demo.toml --out runs/demo --overwrite && echo "make run: flow function in runs/demo/summary.json, plots in runs/demo/plots/"
 
 .PHONY: setup run test bench
 
