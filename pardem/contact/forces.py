@@ -36,6 +36,34 @@ STAT_ELASTIC_ENERGY = 2
 N_STATS = 3
 
 
+@njit(cache=True, inline="always")
+def tangential_spring(sx, sy, sz, nx, ny, nz, vtx, vty, vtz, k_t, dt, limit):
+    """Incremental tangential spring (SPEC §2.3): the stored spring force (N) rotated into the current
+    tangent plane (magnitude kept), advanced by −k_t v_t Δt, scaled back to ``limit`` when sliding.
+
+    Returns ``(sx, sy, sz, sliding)``."""
+    old = math.sqrt(sx * sx + sy * sy + sz * sz)
+    if old > 0.0:
+        sn = sx * nx + sy * ny + sz * nz
+        sx -= sn * nx
+        sy -= sn * ny
+        sz -= sn * nz
+        new = math.sqrt(sx * sx + sy * sy + sz * sz)
+        if new > 0.0:
+            scale = old / new
+            sx *= scale
+            sy *= scale
+            sz *= scale
+    sx -= k_t * vtx * dt
+    sy -= k_t * vty * dt
+    sz -= k_t * vtz * dt
+    mag = math.sqrt(sx * sx + sy * sy + sz * sz)
+    if mag > limit:
+        scale = limit / mag if mag > 0.0 else 0.0
+        return sx * scale, sy * scale, sz * scale, True
+    return sx, sy, sz, False
+
+
 @njit(cache=True)
 def resolve_contact(row, delta, nx, ny, nz, vrx, vry, vrz, wrx, wry, wrz, m_eff, r_eff,
                     r_i, r_j, inertia_i, inertia_j, hist, k, use_history, dt):
@@ -65,31 +93,9 @@ def resolve_contact(row, delta, nx, ny, nz, vrx, vry, vrz, wrx, wry, wrz, m_eff,
             vtx = vrx - vn * nx
             vty = vry - vn * ny
             vtz = vrz - vn * nz
-            sx = hist[k, 0]
-            sy = hist[k, 1]
-            sz = hist[k, 2]
-            old = math.sqrt(sx * sx + sy * sy + sz * sz)
-            if old > 0.0:
-                sn = sx * nx + sy * ny + sz * nz
-                sx -= sn * nx
-                sy -= sn * ny
-                sz -= sn * nz
-                new = math.sqrt(sx * sx + sy * sy + sz * sz)
-                if new > 0.0:
-                    scale = old / new
-                    sx *= scale
-                    sy *= scale
-                    sz *= scale
-            sx -= k_t * vtx * dt
-            sy -= k_t * vty * dt
-            sz -= k_t * vtz * dt
-            limit = mu * base
-            mag = math.sqrt(sx * sx + sy * sy + sz * sz)
-            if mag > limit:
-                scale = limit / mag if mag > 0.0 else 0.0
-                sx *= scale
-                sy *= scale
-                sz *= scale
+            sx, sy, sz, sliding = tangential_spring(hist[k, 0], hist[k, 1], hist[k, 2], nx, ny, nz,
+                                                    vtx, vty, vtz, k_t, dt, mu * base)
+            if sliding:
                 fx += sx
                 fy += sy
                 fz += sz
@@ -334,31 +340,9 @@ def _pair_forces_linear(pair_i, pair_j, pair_shift, n_pairs, box_len, n_owned_el
                 vtx = vrx - vn * nx
                 vty = vry - vn * ny
                 vtz = vrz - vn * nz
-                sx = history[k, 0]
-                sy = history[k, 1]
-                sz = history[k, 2]
-                old = math.sqrt(sx * sx + sy * sy + sz * sz)
-                if old > 0.0:
-                    sn = sx * nx + sy * ny + sz * nz
-                    sx -= sn * nx
-                    sy -= sn * ny
-                    sz -= sn * nz
-                    new = math.sqrt(sx * sx + sy * sy + sz * sz)
-                    if new > 0.0:
-                        scale = old / new
-                        sx *= scale
-                        sy *= scale
-                        sz *= scale
-                sx -= kt * vtx * dt
-                sy -= kt * vty * dt
-                sz -= kt * vtz * dt
-                limit = mu * abs(fn)
-                mag = math.sqrt(sx * sx + sy * sy + sz * sz)
-                if mag > limit:
-                    scale = limit / mag if mag > 0.0 else 0.0
-                    sx *= scale
-                    sy *= scale
-                    sz *= scale
+                sx, sy, sz, sliding = tangential_spring(history[k, 0], history[k, 1], history[k, 2], nx, ny, nz,
+                                                        vtx, vty, vtz, kt, dt, mu * abs(fn))
+                if sliding:
                     fx += sx
                     fy += sy
                     fz += sz
