@@ -72,7 +72,8 @@ def _cmd_run(args):
                     for r in ff:
                         print(f"pardem: sigma1 = {r['sigma1_kPa']:.1f} kPa  sigma_u = {r['sigma_u_kPa']:.2f} kPa")
                 print(f"pardem: uniaxial run done; results in {args.out}")
-            return 0
+            ff = result.get("flow_function")
+            return 1 if ff is not None and len(ff) == 0 else 0     # no level finished: the run failed
         cfg = config.validate(raw)
         summary = run_scene(cfg, args.out, steps=args.steps, until=args.until, comm=comm,
                             overwrite=args.overwrite, restart=args.restart)

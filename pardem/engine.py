@@ -694,8 +694,9 @@ class Simulation:
         found = [w for w in self.domain.allgather(what) if w]
         what = found[0] if found else f"a body overlaps a wall by {worst_ratio:.3g} of its radius"
         raise InstabilityError(f"unstable at step {self.step_count} (t = {self.time:.6g} s): {what} "
-                               f"(limit {self.max_overlap_fraction}); reduce the time step "
-                               f"(now {self.dt_fraction:.3g} T_c) or the loading rate")
+                               f"(limit simulation.max_overlap_fraction = {self.max_overlap_fraction}); reduce the "
+                               f"time step (now {self.dt_fraction:.3g} T_c) or the loading rate, or, if the loading is "
+                               f"quasi-static and soft contacts make such overlaps physical, raise the limit")
 
     def check_energy(self):
         """Stop when the kinetic energy blows up (collective; SPEC §3 instability detection)."""

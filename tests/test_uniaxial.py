@@ -93,3 +93,11 @@ def test_bad_presets_refused(change, fragment):
         raw[table][key] = value
     with pytest.raises(ConfigError, match=fragment):
         expand(raw)
+
+
+def test_unstable_run_keeps_data_and_names_the_cause(tmp_path):
+    out = tmp_path / "unstable"
+    r = _pardem("run", str(TINY), "--out", str(out), "--set", "simulation.dt_fraction=1.6")
+    assert r.returncode == 1
+    assert "unstable at step" in r.stderr and "overlap" in r.stderr and "1.6 T_c" in r.stderr
+    assert (out / "loading_series.csv").exists() and (out / "summary.json").exists()

@@ -6,8 +6,10 @@ the mould, switch periodicity off, ...), an exit condition evaluated every
 simulated-time budget, and a progress estimate for the ETA. :func:`run_stage`
 advances the simulation, records measurements into a :class:`SeriesRecorder`
 and prints progress on rank 0. A stage that exhausts its budget ends with
-``StageResult.reason == "time budget"`` and a clear message; the caller keeps
-the data recorded so far.
+``StageResult.reason == "time budget"`` and a clear message; one whose run
+becomes unstable ends with ``reason == "unstable"`` and the engine's message
+(the simulation must not be continued). Either way the caller keeps the data
+recorded so far.
 """
 from __future__ import annotations
 
@@ -18,6 +20,8 @@ import sys
 import time
 from dataclasses import dataclass, field
 from typing import Callable
+
+from pardem.engine import InstabilityError
 
 
 @dataclass
@@ -36,7 +40,7 @@ class Stage:
 @dataclass
 class StageResult:
     name: str
-    reason: str                 # "condition" | "time budget"
+    reason: str                 # "condition" | "time budget" | "unstable"
     steps: int
     sim_time: float
     wall_time: float
@@ -120,7 +124,12 @@ def run_stage(ctx, stage: Stage, measure: Callable[[object], dict], recorder: Se
         if sim.time - t0 >= stage.max_time:
             reason = "time budget"
             break
-        sim.run(steps=stage.check_interval, callback_interval=stage.check_interval)
+        try:
+            sim.run(steps=stage.check_interval, callback_interval=stage.check_interval)
+        except InstabilityError as exc:        # collective: every rank stops here together
+            elapsed = time.perf_counter() - w0
+            return StageResult(stage.name, "unstable", sim.step_count - s0, sim.time - t0, elapsed,
+                               f"stage '{stage.name}' stopped: {exc}")
         since_record += stage.check_interval
     m = measure(ctx)
     m["stage"] = stage.name

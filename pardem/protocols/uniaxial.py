@@ -272,6 +272,8 @@ def run_fill_and_loading(test: UniaxialTest, out_dir: str, recorder: SeriesRecor
     results = [run_stage(test, Stage("fill", settled, uni["settle_max_time"], progress=settle_progress,
                                      check_interval=200, record_interval=interval),
                          test.measure, recorder, progress, _describe)]
+    if results[0].reason == "unstable":
+        return results, [], float("nan")
     # bring the top platen down to just above the bed, then compress
     gap = 0.2 * test.uni["particle_diameter"]
     sim.wall_shift[test.i_top, 2] = test.bed_top() + gap - sim.walls[test.i_top].point[2]
@@ -332,6 +334,8 @@ def run_level(cfg, uni, comm, out_dir: str, level: dict, progress: StageProgress
                                      progress=lambda _: 1 - test.sigma_top() / 1e3 / level["sigma1_kPa"],
                                      check_interval=50, record_interval=interval),
                          test.measure, recorder, progress, _describe)]
+    if results[-1].reason == "unstable":
+        return _level_result_unstable(k, level, results, recorder, out_dir, sim)
     after = test.measure()
     residual_strain = after["strain"]
     t_relax = {}
@@ -351,6 +355,8 @@ def run_level(cfg, uni, comm, out_dir: str, level: dict, progress: StageProgress
                                          progress=lambda _: (sim.time - t_relax["t0"]) / uni["relax_time"],
                                          check_interval=200, record_interval=interval),
                              test.measure, recorder, progress, _describe))
+    if results[-1].reason == "unstable":
+        return _level_result_unstable(k, level, results, recorder, out_dir, sim)
     # unconfined: strain counted from first contact of the platen with the free sample
     test.first_contact_h = None
     test.h0 = test.platen_z()
@@ -397,6 +403,22 @@ def run_level(cfg, uni, comm, out_dir: str, level: dict, progress: StageProgress
         ensure_dir(ldir)
         recorder.write_csv(os.path.join(ldir, "series.csv"))
         with open(os.path.join(ldir, "result.json"), "w") as fh:
+            json.dump(result, fh, indent=2)
+        for msg in result["messages"]:
+            print(f"pardem: warning: level {k}: {msg}", file=sys.stderr)
+    return result
+
+
+def _level_result_unstable(k, level, results, recorder, out_dir, sim) -> dict:
+    """A level whose branch became unstable: its series and messages are kept, no σ_u."""
+    result = {"level": k, "sigma1_target_kPa": level["sigma1_target_kPa"], "sigma1_kPa": level["sigma1_kPa"],
+              "unstable": True, "stages": [r.__dict__ for r in results],
+              "messages": [r.message for r in results if r.message]}
+    if sim.domain.rank == 0:
+        ldir = os.path.join(out_dir, f"level_{k}")
+        ensure_dir(ldir)
+        recorder.write_csv(os.path.join(ldir, "series.csv"))
+        with open(os.path.join(ldir, "unstable.json"), "w") as fh:
             json.dump(result, fh, indent=2)
         for msg in result["messages"]:
             print(f"pardem: warning: level {k}: {msg}", file=sys.stderr)
