@@ -101,3 +101,13 @@ def test_unstable_run_keeps_data_and_names_the_cause(tmp_path):
     assert r.returncode == 1
     assert "unstable at step" in r.stderr and "overlap" in r.stderr and "1.6 T_c" in r.stderr
     assert (out / "loading_series.csv").exists() and (out / "summary.json").exists()
+
+
+def test_two_ranks_exit_zero_and_same_levels(tmp_path):
+    """`mpirun -n 2 pardem run PRESET` (what make run does) succeeds on every rank."""
+    import mpi_helper as mh
+    out = tmp_path / "two"
+    r = subprocess.run(mh.mpirun_cmd(2) + [sys.executable, "-m", "pardem.cli", "run", str(TINY), "--out", str(out)],
+                       capture_output=True, text=True, cwd=ROOT, timeout=900, env=mh.mpi_env())
+    assert r.returncode == 0, r.stderr
+    assert len(json.loads((out / "summary.json").read_text())["flow_function"]) == 2

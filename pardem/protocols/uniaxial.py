@@ -508,6 +508,8 @@ def run_uniaxial(raw: dict, out_dir: str, comm=None, level=None, fill_only=False
     if level is not None:
         return {"level": level}
     out = collect([out_dir], plot=(rank == 0), measured=uni.get("measured_data")) if rank == 0 else {}
+    if comm is not None and size > 1:
+        out = comm.bcast(out, root=0)          # every rank returns the same summary (and exit status)
     summary = {"flow_function": out.get("flow_function", []), "fill_porosity": fill["fill_porosity"],
                "wall_time_s": time.perf_counter() - t0, "ranks": size, "bodies": fill["bodies"],
                "missing_levels": out.get("missing_levels", []), "levels": out.get("levels", []),
