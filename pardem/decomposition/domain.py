@@ -286,27 +286,22 @@ class MPIDomain:
         sim.body_quat[n:n + g] = rb[:, 9:13]
 
     # ---------------------------------------------------------- reductions
-    def max(self, x):
-        if isinstance(x, np.ndarray):
+    def _allreduce(self, x, op):
+        if isinstance(x, np.ndarray):           # buffer path, elementwise
             out = np.empty_like(x)
-            self.comm.Allreduce(np.ascontiguousarray(x), out, op=MPI.MAX)
+            self.comm.Allreduce(np.ascontiguousarray(x), out, op=op)
             return out
-        return self.comm.allreduce(x, op=MPI.MAX)
+        return self.comm.allreduce(x, op=op)
+
+    def max(self, x):
+        return self._allreduce(x, MPI.MAX)
 
     def min(self, x):
-        if isinstance(x, np.ndarray):
-            out = np.empty_like(x)
-            self.comm.Allreduce(np.ascontiguousarray(x), out, op=MPI.MIN)
-            return out
-        return self.comm.allreduce(x, op=MPI.MIN)
+        return self._allreduce(x, MPI.MIN)
 
     def sum(self, x):
         """Sum of integers (exact in any order); use :meth:`exact_sum` for floats."""
-        if isinstance(x, np.ndarray):
-            out = np.empty_like(x)
-            self.comm.Allreduce(np.ascontiguousarray(x), out, op=MPI.SUM)
-            return out
-        return self.comm.allreduce(x, op=MPI.SUM)
+        return self._allreduce(x, MPI.SUM)
 
     def exact_sum(self, values) -> float:
         return fsum_expansions(self.comm.allgather(exact_sum_local(values)))
