@@ -235,11 +235,14 @@ def test_uniaxial_chain_matches_direct_run(launched):
     L, c = launched, launched.cluster
     states = _states(c, [L.ids["fill"], L.ids["levels"], L.ids["collect"]], timeout=1000)
     run_dir = L.work / "runs" / "uniaxial_tiny" / L.ids["fill"]
-    logs = "\n".join(p.read_text()[-2000:] for p in sorted((L.work / "runs" / "uniaxial_tiny").glob("slurm-*.out")))
+    full = [p.read_text() for p in sorted((L.work / "runs" / "uniaxial_tiny").glob("slurm-*.out"))]
+    logs = "\n".join(t[-2000:] for t in full)               # tails, for the failure message only
     assert set(states.values()) == {"COMPLETED"}, f"{states}\n{logs}"
     assert len(states) == 4                                   # fill, two array tasks, collect
     assert f"results in {run_dir}" in L.submit_out["uniaxial"]
-    assert "launcher: srun -n 1 --mpi=pmix" in logs          # Debian's Slurm has PMIx: no mpirun fallback
+    # Debian's Slurm has PMIx: no mpirun fallback. The launcher line is near the top of each log,
+    # before the progress lines, so search whole logs (a tail can miss it).
+    assert any("launcher: srun -n 1 --mpi=pmix" in t for t in full), logs
     ref = L.wait_reference("uniaxial", timeout=900)
     got = list(csv.DictReader((run_dir / "flow_function.csv").open()))
     want = list(csv.DictReader((ref / "flow_function.csv").open()))
