@@ -31,43 +31,39 @@ def kick(vel, angmom, force, torque, inv_mass, half_dt, n):
         angmom[b, 2] += half_dt * torque[b, 2]
 
 
-@njit(cache=True)
-def _rotate_body_axis(q, lb, axis, theta):
-    """Rotate the body by angle theta about its principal axis `axis` (in place on q, lb)."""
-    c = math.cos(0.5 * theta)
-    s = math.sin(0.5 * theta)
-    w0, x0, y0, z0 = q[0], q[1], q[2], q[3]
-    # q <- q * (c, s e_axis)
-    if axis == 0:
-        q[0] = w0 * c - x0 * s
-        q[1] = x0 * c + w0 * s
-        q[2] = y0 * c + z0 * s
-        q[3] = z0 * c - y0 * s
-    elif axis == 1:
-        q[0] = w0 * c - y0 * s
-        q[1] = x0 * c - z0 * s
-        q[2] = y0 * c + w0 * s
-        q[3] = z0 * c + x0 * s
+@njit(cache=True, inline="always")
+def _rotate_body_axis(w0, x0, y0, z0, l0, l1, l2, axis, theta):
+    """Rotate the body by angle theta about its principal axis `axis`.
+
+    Takes and returns the quaternion (w, x, y, z) and the body-frame angular momentum
+    (l0, l1, l2) as scalars: q <- q (cos θ/2, sin θ/2 e_axis), and the body-frame momentum
+    turns by −θ about the same axis."""
+    a2 = 0.25 * theta * theta
+    if a2 < 1e-4:
+        # |θ/2| < 0.01 (the usual case: θ = ω Δt): Taylor series of cos and sin to the x^8 /
+        # x^9 term (truncation < 3e-22 relative, below round-off), no trigonometric calls
+        s = (0.5 * theta) * (1.0 - a2 * (1.0 / 6.0 - a2 * (1.0 / 120.0 - a2 * (1.0 / 5040.0))))
+        c = 1.0 - a2 * (0.5 - a2 * (1.0 / 24.0 - a2 * (1.0 / 720.0 - a2 * (1.0 / 40320.0))))
+        ct = (c - s) * (c + s)          # cos θ = cos²(θ/2) − sin²(θ/2)
+        st = 2.0 * s * c                # sin θ = 2 sin(θ/2) cos(θ/2)
     else:
-        q[0] = w0 * c - z0 * s
-        q[1] = x0 * c + y0 * s
-        q[2] = y0 * c - x0 * s
-        q[3] = z0 * c + w0 * s
-    # body-frame momentum rotates by -theta about the same axis
-    ct = math.cos(theta)
-    st = math.sin(theta)
-    a1 = (axis + 1) % 3
-    a2 = (axis + 2) % 3
-    u = lb[a1]
-    v = lb[a2]
-    lb[a1] = ct * u + st * v
-    lb[a2] = -st * u + ct * v
+        c = math.cos(0.5 * theta)
+        s = math.sin(0.5 * theta)
+        ct = math.cos(theta)
+        st = math.sin(theta)
+    if axis == 0:
+        return (w0 * c - x0 * s, x0 * c + w0 * s, y0 * c + z0 * s, z0 * c - y0 * s,
+                l0, ct * l1 + st * l2, -st * l1 + ct * l2)
+    elif axis == 1:
+        return (w0 * c - y0 * s, x0 * c - z0 * s, y0 * c + w0 * s, z0 * c + x0 * s,
+                -st * l2 + ct * l0, l1, ct * l2 + st * l0)
+    return (w0 * c - z0 * s, x0 * c + y0 * s, y0 * c - x0 * s, z0 * c + w0 * s,
+            ct * l0 + st * l1, -st * l0 + ct * l1, l2)
 
 
-@njit(cache=True)
-def world_to_body(q, vx, vy, vz):
-    """Components in the body frame of a world vector, R(q)^T v."""
-    w, x, y, z = q[0], q[1], q[2], q[3]
+@njit(cache=True, inline="always")
+def _world_to_body(w, x, y, z, vx, vy, vz):
+    """R(q)^T v for the quaternion (w, x, y, z), on scalars."""
     r00 = 1 - 2 * (y * y + z * z)
     r01 = 2 * (x * y - w * z)
     r02 = 2 * (x * z + w * y)
@@ -82,13 +78,24 @@ def world_to_body(q, vx, vy, vz):
             r02 * vx + r12 * vy + r22 * vz)
 
 
-@njit(cache=True)
-def body_to_world(q, vx, vy, vz):
-    """World components of a body-frame vector, R(q) v."""
-    w, x, y, z = q[0], q[1], q[2], q[3]
+@njit(cache=True, inline="always")
+def _body_to_world(w, x, y, z, vx, vy, vz):
+    """R(q) v for the quaternion (w, x, y, z), on scalars."""
     return ((1 - 2 * (y * y + z * z)) * vx + 2 * (x * y - w * z) * vy + 2 * (x * z + w * y) * vz,
             2 * (x * y + w * z) * vx + (1 - 2 * (x * x + z * z)) * vy + 2 * (y * z - w * x) * vz,
             2 * (x * z - w * y) * vx + 2 * (y * z + w * x) * vy + (1 - 2 * (x * x + y * y)) * vz)
+
+
+@njit(cache=True)
+def world_to_body(q, vx, vy, vz):
+    """Components in the body frame of a world vector, R(q)^T v."""
+    return _world_to_body(q[0], q[1], q[2], q[3], vx, vy, vz)
+
+
+@njit(cache=True)
+def body_to_world(q, vx, vy, vz):
+    """World components of a body-frame vector, R(q) v."""
+    return _body_to_world(q[0], q[1], q[2], q[3], vx, vy, vz)
 
 
 @njit(cache=True)
@@ -127,24 +134,33 @@ def _rotate_sphere(quat, b, wx, wy, wz, dt):
     quat[b, 3] = q3 * inv
 
 
-@njit(cache=True)
-def _rotate_clump(q, lb, l0, l1, l2, i0, i1, i2, dt):
-    """DLM splitting x(h/2) y(h/2) z(h) y(h/2) x(h/2) of a clump's free rotation (q, lb in place)."""
-    lx, ly, lz = world_to_body(q, l0, l1, l2)
-    lb[0] = lx
-    lb[1] = ly
-    lb[2] = lz
+@njit(cache=True, inline="always")
+def _free_rotation(w, x, y, z, l0, l1, l2, i0, i1, i2, dt):
+    """DLM splitting x(h/2) y(h/2) z(h) y(h/2) x(h/2) of a clump's free rotation over dt.
+
+    ``(w, x, y, z)``: orientation; ``l0, l1, l2``: world-frame angular momentum (kg m²/s,
+    constant during free rotation); ``i0, i1, i2``: principal moments (kg m²). Returns the new
+    unit quaternion."""
+    bx, by, bz = _world_to_body(w, x, y, z, l0, l1, l2)
     h = 0.5 * dt
-    _rotate_body_axis(q, lb, 0, h * lb[0] / i0)
-    _rotate_body_axis(q, lb, 1, h * lb[1] / i1)
-    _rotate_body_axis(q, lb, 2, dt * lb[2] / i2)
-    _rotate_body_axis(q, lb, 1, h * lb[1] / i1)
-    _rotate_body_axis(q, lb, 0, h * lb[0] / i0)
-    norm = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-    q[0] /= norm
-    q[1] /= norm
-    q[2] /= norm
-    q[3] /= norm
+    w, x, y, z, bx, by, bz = _rotate_body_axis(w, x, y, z, bx, by, bz, 0, h * bx / i0)
+    w, x, y, z, bx, by, bz = _rotate_body_axis(w, x, y, z, bx, by, bz, 1, h * by / i1)
+    w, x, y, z, bx, by, bz = _rotate_body_axis(w, x, y, z, bx, by, bz, 2, dt * bz / i2)
+    w, x, y, z, bx, by, bz = _rotate_body_axis(w, x, y, z, bx, by, bz, 1, h * by / i1)
+    w, x, y, z, bx, by, bz = _rotate_body_axis(w, x, y, z, bx, by, bz, 0, h * bx / i0)
+    norm = math.sqrt(w * w + x * x + y * y + z * z)
+    return w / norm, x / norm, y / norm, z / norm
+
+
+@njit(cache=True, inline="always")
+def _rotate_clump(quat, b, l0, l1, l2, i0, i1, i2, dt):
+    """Advance body b's orientation ``quat[b]`` by the free rotation :func:`_free_rotation`."""
+    w, x, y, z = _free_rotation(quat[b, 0], quat[b, 1], quat[b, 2], quat[b, 3], l0, l1, l2, i0, i1, i2, dt)
+    quat[b, 0] = w
+    quat[b, 1] = x
+    quat[b, 2] = y
+    quat[b, 3] = z
+    return w, x, y, z
 
 
 @njit(cache=True)
@@ -152,7 +168,7 @@ def drift(pos, vel, quat, angmom, inertia, isotropic, dt, n, lb):
     """x += Δt v; orientation advanced by Δt with L fixed (free rotation), first n bodies.
 
     ``inertia`` (N,3): principal moments (kg m²); ``isotropic`` (N,) bool marks
-    spheres; ``lb`` a work vector of length 3.
+    spheres; ``lb`` (length 3) is unused, kept for the call signature.
     """
     for b in range(n):
         pos[b, 0] += dt * vel[b, 0]
@@ -162,7 +178,7 @@ def drift(pos, vel, quat, angmom, inertia, isotropic, dt, n, lb):
             inv_i = 1.0 / inertia[b, 0]
             _rotate_sphere(quat, b, angmom[b, 0] * inv_i, angmom[b, 1] * inv_i, angmom[b, 2] * inv_i, dt)
         else:
-            _rotate_clump(quat[b], lb, angmom[b, 0], angmom[b, 1], angmom[b, 2],
+            _rotate_clump(quat, b, angmom[b, 0], angmom[b, 1], angmom[b, 2],
                           inertia[b, 0], inertia[b, 1], inertia[b, 2], dt)
 
 
@@ -194,10 +210,12 @@ def kick_drift(vel, angmom, force, torque, inv_mass, pos, quat, inertia, isotrop
             omega[b, 1] = wy
             omega[b, 2] = wz
         else:
-            q = quat[b]
-            _rotate_clump(q, lb, l0, l1, l2, inertia[b, 0], inertia[b, 1], inertia[b, 2], dt)
-            lx, ly, lz = world_to_body(q, l0, l1, l2)
-            ox, oy, oz = body_to_world(q, lx / inertia[b, 0], ly / inertia[b, 1], lz / inertia[b, 2])
+            i0 = inertia[b, 0]
+            i1 = inertia[b, 1]
+            i2 = inertia[b, 2]
+            w, x, y, z = _rotate_clump(quat, b, l0, l1, l2, i0, i1, i2, dt)
+            lx, ly, lz = _world_to_body(w, x, y, z, l0, l1, l2)
+            ox, oy, oz = _body_to_world(w, x, y, z, lx / i0, ly / i1, lz / i2)
             omega[b, 0] = ox
             omega[b, 1] = oy
             omega[b, 2] = oz
