@@ -1,25 +1,41 @@
 """Critical time step of a dense packing by bisection (SPEC §3, issue 11).
 
-Settles a dense bed of EEPA paired spheres (or spheres), then, from the same saved
-state, integrates a fixed number of steps at Δt = f·T_c and bisects f for the largest
-value the engine's instability check (overlap bound, NaN, energy blow-up) accepts.
-Compares with the single-contact limit √(m/k) and the dense-packing estimate
-0.221 √(m/k_max) (which includes rotation).
+Settles a dense bed of EEPA paired spheres (or spheres) under gravity in a box periodic in x and y
+(k1 = 1 kN/m, k2 = 3.5 kN/m, f0 = −0.5 mN, μ = 0.5, e = 0.4, ρ = 2500 kg/m³, d = 1 mm), then, from
+the same saved state, integrates ``--steps`` steps at Δt = f·T_c and bisects f for the largest value
+the engine's instability check (overlap bound, NaN, kinetic-energy blow-up) accepts. T_c is the
+engine's √(m_min/k_max) with k_max = k2. The result is compared with
 
-    python experiments/stability/critical_dt.py [--bodies 400] [--steps 3000] [--shape paired]
+* the single-contact limits of velocity Verlet for an undamped spring, 2/ω: 2 √(m/k) for a body on
+  a wall and √2 √(m/k) for two equal bodies (m* = m/2), i.e. 2.0 and 1.41 T_c;
+* the dense-packing estimate with rotation, 0.221 √(m/k_max) (one published value).
+
+"Stable" means: no instability detected within ``--steps`` steps; a growth rate barely above one
+per step needs more steps to show, so the bisection bounds the limit from above.
+
+    python experiments/stability/critical_dt.py --out runs/stability/critical_dt [--bodies 400]
+           [--steps 3000] [--shapes paired,sphere] [--iterations 7]
+
+Writes critical_dt.csv (every tested fraction), critical_dt.json and critical_dt.png; tested
+fractions are cached in the JSON and not rerun.
 """
 from __future__ import annotations
 
 import argparse
 import copy
+import json
 import math
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+K1, K2 = 1000.0, 3500.0
 
 
 def build(n, shape):
@@ -27,14 +43,13 @@ def build(n, shape):
     from pardem.engine import Simulation
     from pardem.insertion import BoxRegion, insert_random
     from pardem.particles.shapes import paired_sphere_template, sphere_template
-    from pardem.walls.walls import ConstantVelocity, Wall
+    from pardem.walls.walls import Wall
     L = 0.010
     sim = Simulation([0, 0, 0], [L, L, 0.03], periodic=(True, True, False), gravity=(0, 0, -9.81), seed=1)
     sim.add_material("p", 2500.0)
     sim.add_material("w", 7800.0)
-    row = eepa_row(1000.0, 3500.0, -0.0005, 0.0, mu=0.5, mu_roll=0.001)
-    sim.set_contact("p", "p", row)
-    sim.set_contact("p", "w", eepa_row(1000.0, 3500.0, 0.0, 0.0, mu=0.3))
+    sim.set_contact("p", "p", eepa_row(K1, K2, -0.0005, 0.0, mu=0.5, mu_roll=0.001))
+    sim.set_contact("p", "w", eepa_row(K1, K2, 0.0, 0.0, mu=0.3))
     sim.add_wall(Wall("floor", "plane", "w", point=(0, 0, 0), normal=(0, 0, 1)))
     tmpl = paired_sphere_template(1e-3) if shape == "paired" else sphere_template(0.5e-3)
     com, q = insert_random(np.random.default_rng(2), BoxRegion((0, 0, 0.0005), (L, L, 0.028)), tmpl, n)
@@ -42,12 +57,11 @@ def build(n, shape):
     return sim
 
 
-def stable(state_parts, scalars, n, shape, fraction, steps):
+def stable(parts, scalars, n, shape, fraction, steps):
     from pardem.engine import InstabilityError
     sim = build(n, shape)
-    sim.restore_state(copy.deepcopy(state_parts), copy.deepcopy(scalars))
-    t_c = sim.critical_time_step()
-    sim.dt = fraction * t_c
+    sim.restore_state(copy.deepcopy(parts), copy.deepcopy(scalars))
+    sim.dt = fraction * sim.critical_time_step()
     sim.dt_fraction = fraction
     try:
         sim.run(steps=steps, callback_interval=200)
@@ -56,32 +70,80 @@ def stable(state_parts, scalars, n, shape, fraction, steps):
         return False, str(exc)
 
 
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--bodies", type=int, default=400)
-    ap.add_argument("--steps", type=int, default=3000)
-    ap.add_argument("--shape", choices=["paired", "sphere"], default="paired")
-    ap.add_argument("--iterations", type=int, default=7)
-    args = ap.parse_args(argv)
-    sim = build(args.bodies, args.shape)
+def bisect(shape, args, cache):
+    from pardem.measure import coordination_number
+    key = f"{shape}_{args.bodies}_{args.steps}"
+    entry = cache.setdefault(key, {"tested": {}})
+    sim = build(args.bodies, shape)
     sim.set_time_step(fraction=0.1)
-    sim.run(until=0.12)                                   # settle into a dense bed
+    t0 = time.perf_counter()
+    sim.run(until=args.settle)                       # settle into a dense bed
+    entry["settle_wall_s"] = time.perf_counter() - t0
+    entry["Z"] = coordination_number(sim)
+    entry["m_min_kg"] = float(sim.body_mass.min())
+    entry["T_c_s"] = sim.critical_time_step()
     arrays, scalars = sim.checkpoint_state()
     parts = [dict(arrays)]
-    lo, hi = 0.1, 2.0
-    msg_hi = ""
+    lo, hi, msg_hi = 0.1, 2.0, ""
     for _ in range(args.iterations):
-        mid = 0.5 * (lo + hi)
-        ok, msg = stable(parts, scalars, args.bodies, args.shape, mid, args.steps)
-        print(f"dt = {mid:.4f} T_c: {'stable' if ok else 'UNSTABLE: ' + msg}")
+        mid = round(0.5 * (lo + hi), 6)
+        if f"{mid}" not in entry["tested"]:
+            ok, msg = stable(parts, scalars, args.bodies, shape, mid, args.steps)
+            entry["tested"][f"{mid}"] = {"stable": ok, "message": msg}
+        ok, msg = entry["tested"][f"{mid}"]["stable"], entry["tested"][f"{mid}"]["message"]
+        print(f"{shape}: dt = {mid:.4f} T_c: {'stable' if ok else 'UNSTABLE: ' + msg}", flush=True)
         if ok:
             lo = mid
         else:
             hi, msg_hi = mid, msg
-    m = float(sim.body_mass.min())
-    k_max = 3500.0
-    print(f"largest stable dt = {lo:.3f} T_c (T_c = sqrt(m/k_max) = {math.sqrt(m / k_max):.4g} s); "
-          f"first unstable {hi:.3f} T_c; dense-packing estimate 0.221 T_c; message at failure: {msg_hi}")
+    entry.update(largest_stable=lo, first_unstable=hi, message=msg_hi)
+    return entry
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--bodies", type=int, default=400)
+    ap.add_argument("--steps", type=int, default=3000)
+    ap.add_argument("--settle", type=float, default=0.12, help="settling time (s) at 0.1 T_c")
+    ap.add_argument("--shapes", default="paired,sphere")
+    ap.add_argument("--iterations", type=int, default=7)
+    ap.add_argument("--out", default=str(ROOT / "runs" / "stability" / "critical_dt"))
+    args = ap.parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    jpath = out / "critical_dt.json"
+    cache = json.loads(jpath.read_text()) if jpath.exists() else {}
+    results = {}
+    for shape in args.shapes.split(","):
+        results[shape] = bisect(shape, args, cache)
+        jpath.write_text(json.dumps(cache, indent=1))
+        e = results[shape]
+        print(f"{shape}: largest stable dt = {e['largest_stable']:.3f} T_c (T_c = sqrt(m/k_max) = {e['T_c_s']:.4g} s, "
+              f"Z = {e['Z']:.2f}); first unstable {e['first_unstable']:.3f} T_c; single contact 1.41-2.0 T_c; "
+              f"dense-packing estimate 0.221 T_c; message at failure: {e['message']}")
+    with open(out / "critical_dt.csv", "w") as fh:
+        fh.write("shape,bodies,steps,fraction_of_tc,stable,message\n")
+        for shape, e in results.items():
+            for f, t in sorted(e["tested"].items(), key=lambda kv: float(kv[0])):
+                fh.write(f"{shape},{args.bodies},{args.steps},{f},{t['stable']},\"{t['message']}\"\n")
+    import common
+    pyplot = common.plt()
+    fig, ax = pyplot.subplots(figsize=(6.5, 3.6))
+    for y, (shape, e) in enumerate(results.items()):
+        for f, t in e["tested"].items():
+            ax.plot(float(f), y, "o" if t["stable"] else "x", color="g" if t["stable"] else "r")
+        ax.plot([e["largest_stable"], e["first_unstable"]], [y, y], "k-", lw=3, alpha=0.4)
+    for x, lab, c in ((0.221, "0.221 √(m/k_max)", "C0"), (1.0, "√(m/k)", "C1"),
+                      (math.sqrt(2), "Verlet, two bodies √2 √(m/k)", "C2"), (2.0, "Verlet, body on wall 2 √(m/k)", "C3")):
+        ax.axvline(x, ls="--", color=c, lw=1, label=lab)
+    ax.set_yticks(range(len(results)), [f"{s} (Z={e['Z']:.1f})" for s, e in results.items()])
+    ax.set_ylim(-0.7, len(results) - 0.3)
+    ax.set_xlabel("Δt / √(m_min/k_max)   (o stable, x unstable within %d steps)" % args.steps)
+    ax.set_title(f"Critical time step of a settled bed ({args.bodies} bodies, bisection)")
+    ax.legend(fontsize=7, loc="upper right")
+    fig.tight_layout()
+    fig.savefig(out / "critical_dt.png", dpi=110)
+    pyplot.close(fig)
 
 
 if __name__ == "__main__":

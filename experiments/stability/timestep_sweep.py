@@ -1,105 +1,114 @@
 """Time-step sweep on the uniaxial tester (SPEC §3, issue 11): where does Δt stop being safe?
 
-Runs one uniaxial preset at several Δt fractions of T_c (fresh fill each), compares the
-porosity at σ1 and the unconfined strength σ_u of every level with the smallest-Δt
-reference, records the engine's instability message where a run blows up, and draws
-the speed-versus-accuracy chart (wall time against error) plus the porosity–stress curves.
+Runs a reduced uniaxial sample (tests/data/uniaxial_tiny.toml: 250 paired spheres, 8 mm mould, one
+consolidation level) at Δt = f·T_c for each fraction f, each with a fresh fill, then goes on past the
+listed fractions until the engine's instability check stops a run. Compares the confined
+porosity–stress curve and the unconfined σ–ε curve with the reference fraction (0.1 T_c), and
+another fill of the reference (seed changed) gives the sample-to-sample scatter the comparison
+can resolve. Writes timestep_sweep.csv / .json, speed_accuracy_dt.png (wall time against error)
+and curves_dt.png (porosity–stress, unconfined σ–ε).
 
-    python experiments/stability/timestep_sweep.py [--preset tests/data/uniaxial_tiny.toml]
-           [--fractions 0.05,0.1,0.2,0.3,0.5,0.7,0.9] [--out runs/stability_dt]
+    python experiments/stability/timestep_sweep.py --out runs/stability/dt
+           [--fractions 0.03,0.1,0.2,0.3,0.5,0.7] [--beyond 0.9,1.1,1.4,2.0] [--level 8]
+
+Finished cases (DIR/dt_F/case.json) are reused; delete a case folder to rerun it.
 """
 from __future__ import annotations
 
 import argparse
-import csv
 import json
-import os
 import sys
-import time
 from pathlib import Path
 
-import numpy as np
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import common  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(ROOT))
-
-
-def run_one(preset, fraction, out):
-    from pardem import config
-    from pardem.engine import InstabilityError
-    from pardem.protocols.uniaxial import run_uniaxial
-    raw = config.load_raw(preset, [f"simulation.dt_fraction={fraction}"])
-    t0 = time.perf_counter()
-    try:
-        summary = run_uniaxial(raw, out, overwrite=True)
-        status, message = "completed", ""
-    except InstabilityError as exc:
-        summary, status, message = {"flow_function": []}, "unstable", str(exc)
-    return {"fraction": fraction, "status": status, "message": message, "wall_time_s": time.perf_counter() - t0,
-            "flow_function": summary.get("flow_function", []), "out": out}
-
-
-def porosity_at(out, sigma):
-    path = os.path.join(out, "loading_series.csv")
-    if not os.path.exists(path):
-        return float("nan")
-    rows = [r for r in csv.DictReader(open(path)) if r["stage"].startswith("confined")]
-    s = np.array([float(r["sigma_top_kPa"]) for r in rows])
-    e = np.array([float(r["porosity"]) for r in rows])
-    return float(np.interp(sigma, s, e)) if s.size and s.max() >= sigma else float("nan")
+KEYS = ["fraction", "seed", "status", "wall_time_s", "steps", "dt_s", "fill_porosity", "porosity_at_sigma1",
+        "strain_at_sigma1", "sigma_u_kPa", "strain_at_peak", "porosity_error", "sigma_u_error",
+        "unconfined_curve_error", "max_inertial_number_confined", "unstable_stage", "message"]
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--preset", default=str(ROOT / "tests" / "data" / "uniaxial_tiny.toml"))
-    ap.add_argument("--fractions", default="0.05,0.1,0.2,0.3,0.5,0.7,0.9")
-    ap.add_argument("--out", default=str(ROOT / "runs" / "stability_dt"))
+    ap.add_argument("--preset", default=str(common.TINY))
+    ap.add_argument("--fractions", default="0.03,0.1,0.2,0.3,0.5,0.7")
+    ap.add_argument("--beyond", default="0.9,1.1,1.4,2.0", help="tried in order until one is unstable")
+    ap.add_argument("--reference", type=float, default=0.1)
+    ap.add_argument("--level", type=float, default=8.0, help="consolidation stress σ1 (kPa)")
+    ap.add_argument("--replicate-seed", type=int, default=2025, help="seed of the second reference fill")
+    ap.add_argument("--out", default=str(common.ROOT / "runs" / "stability" / "dt"))
     args = ap.parse_args(argv)
+    out = Path(args.out)
+    base = [f"uniaxial.levels_kPa=[{args.level}]"]
+
+    def case(f, seed=None):
+        name = f"dt_{f:g}" + (f"_seed{seed}" if seed is not None else "")
+        sets = base + [f"simulation.dt_fraction={f}"] + ([f"simulation.seed={seed}"] if seed is not None else [])
+        r = common.run_case(out / name, sets, Path(args.preset))
+        r.update(fraction=f, seed=seed, dir=str(out / name))
+        print(f"dt = {f:<5g} T_c{'' if seed is None else f' (seed {seed})'}: {r['status']:9s} "
+              f"wall {r['wall_time_s']:6.1f} s  sigma_u {r['sigma_u_kPa'] or float('nan'):.3f} kPa"
+              + (f"  [{r['message']}]" if r["message"] else ""), flush=True)
+        return r
+
     fractions = [float(x) for x in args.fractions.split(",")]
-    results = [run_one(args.preset, f, os.path.join(args.out, f"dt_{f:g}")) for f in fractions]
-    ref = results[0]
-    ref_su = [r["sigma_u_kPa"] for r in ref["flow_function"]]
-    sig1 = [r["sigma1_kPa"] for r in ref["flow_function"]]
-    for r in results:
-        su = [x["sigma_u_kPa"] for x in r["flow_function"]]
-        r["sigma_u_error"] = (float(np.max(np.abs(np.array(su) - ref_su) / np.array(ref_su)))
-                              if len(su) == len(ref_su) and su else float("nan"))
-        por = [porosity_at(r["out"], s) for s in sig1]
-        por_ref = [porosity_at(ref["out"], s) for s in sig1]
-        r["porosity_error"] = float(np.nanmax(np.abs(np.array(por) - por_ref))) if sig1 else float("nan")
-        print(f"dt = {r['fraction']:.2f} T_c: {r['status']:9s} wall {r['wall_time_s']:7.1f} s  "
-              f"max sigma_u error {r['sigma_u_error']:.3f}  max porosity difference {r['porosity_error']:.4f}"
-              + (f"  [{r['message']}]" if r["message"] else ""))
-    os.makedirs(args.out, exist_ok=True)
-    with open(os.path.join(args.out, "timestep_sweep.json"), "w") as fh:
-        json.dump(results, fh, indent=1)
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    fig, ax = plt.subplots(figsize=(6, 4.2))
-    ok = [r for r in results if r["status"] == "completed" and r is not ref]
-    ax.plot([r["wall_time_s"] for r in ok], [r["sigma_u_error"] for r in ok], "o-")
-    for r in ok:
-        ax.annotate(f"{r['fraction']:g} T_c", (r["wall_time_s"], r["sigma_u_error"]), fontsize=8)
-    ax.set_xlabel("wall time (s)")
-    ax.set_ylabel(f"max relative error of σ_u vs {ref['fraction']:g} T_c")
-    ax.set_title("Time step: speed against accuracy")
+    if args.reference not in fractions:
+        fractions.append(args.reference)
+    rows = [case(f) for f in sorted(fractions)]
+    if all(r["status"] != "unstable" for r in rows):
+        for f in (float(x) for x in args.beyond.split(",") if x):
+            rows.append(case(f))
+            if rows[-1]["status"] == "unstable":
+                break
+    ref = next(r for r in rows if r["fraction"] == args.reference)
+    rep = case(args.reference, args.replicate_seed)
+    for r in rows + [rep]:
+        r.update(common.compare(Path(r["dir"]), Path(ref["dir"]), args.level) if r["status"] == "completed"
+                 else {"porosity_error": float("nan"), "sigma_u_error": float("nan"),
+                       "unconfined_curve_error": float("nan")})
+    floors = {k: rep[k] for k in ("porosity_error", "sigma_u_error", "unconfined_curve_error")}
+    out.mkdir(parents=True, exist_ok=True)
+    common.write_csv(out / "timestep_sweep.csv", rows + [rep], KEYS)
+    (out / "timestep_sweep.json").write_text(json.dumps({"rows": rows, "replicate": rep, "floors": floors,
+                                                          "reference": args.reference}, indent=1))
+    for r in rows + [rep]:
+        print(f"{r['fraction']:<5g} {'' if r['seed'] is None else 'replicate':9s} {r['status']:9s} "
+              f"wall {r['wall_time_s']:6.1f} s  porosity err {r['porosity_error']:.4f}  "
+              f"sigma_u err {r['sigma_u_error']:.3f}  curve err {r['unconfined_curve_error']:.3f}")
+    common.speed_accuracy(out / "speed_accuracy_dt.png", rows, "fraction", "{:g} T_c",
+                          f"Time step: wall time against error ({rows[0]['bodies']} paired spheres, σ1 = {args.level:g} kPa)",
+                          floors=floors, ref_label=f"{args.reference:g} T_c")
+    plot_curves(out / "curves_dt.png", rows + [rep], args.reference)
+
+
+def plot_curves(path, rows, reference):
+    pyplot = common.plt()
+    fig, (a, b) = pyplot.subplots(1, 2, figsize=(11, 4.2))
+    for r in rows:
+        d = Path(r["dir"])
+        lab = f"{r['fraction']:g} T_c" + (" (other fill)" if r["seed"] is not None else "") + \
+            ("" if r["status"] == "completed" else f" ({r['status']})")
+        style = dict(lw=2.2, color="k") if (r["fraction"] == reference and r["seed"] is None) else dict(lw=1)
+        if r["seed"] is not None:
+            style = dict(lw=1, color="0.5", ls="--")
+        c = common.series(d, "confined")
+        if c["time"].size:
+            a.plot(c["sigma_top_kPa"], c["porosity"], label=lab, **style)
+        e, s = common.unconfined_curve(d)
+        if e.size:
+            b.plot(e, s, label=lab, **style)
+    a.set_xlabel("axial stress on the top platen (kPa)")
+    a.set_ylabel("porosity")
+    a.set_title("confined compression")
+    a.set_xlim(left=0)
+    b.set_xlabel("axial strain")
+    b.set_ylabel("axial stress (kPa)")
+    b.set_title("unconfined compression")
+    a.legend(fontsize=7)
+    b.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(os.path.join(args.out, "speed_accuracy_dt.png"), dpi=110)
-    plt.close(fig)
-    fig, ax = plt.subplots(figsize=(6, 4.2))
-    for r in results:
-        path = os.path.join(r["out"], "loading_series.csv")
-        if os.path.exists(path):
-            rows = [q for q in csv.DictReader(open(path)) if q["stage"].startswith("confined")]
-            ax.plot([float(q["sigma_top_kPa"]) for q in rows], [float(q["porosity"]) for q in rows],
-                    label=f"{r['fraction']:g} T_c ({r['status']})")
-    ax.set_xlabel("axial stress (kPa)")
-    ax.set_ylabel("porosity")
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(os.path.join(args.out, "porosity_stress_dt.png"), dpi=110)
-    plt.close(fig)
+    fig.savefig(path, dpi=110)
+    pyplot.close(fig)
 
 
 if __name__ == "__main__":
