@@ -61,3 +61,28 @@ def test_hopper_geometry_builds():
     cfg, silo = expand(raw)
     names = [w["name"] for w in cfg["walls"]]
     assert "hopper" in names and "gate" in names and silo["hopper_height"] > 0
+
+
+def test_scaled_silo_counts_and_sizes_once():
+    # [scaling]: count at R0 -> count s^-3 particles of s d, the insert scaled once (not twice)
+    raw = _raw()
+    raw["scaling"] = {"reference_radius": 0.001, "radius": 0.002}
+    raw["silo"]["count"] = 2400
+    raw["silo"]["orifice_diameter"] = 0.012
+    cfg, silo = expand(raw)
+    assert silo["count"] == 300 and cfg["insert"][0]["count"] == 300
+    assert silo["particle_diameter"] == pytest.approx(0.004)
+    assert cfg["species"]["glass"]["radius"] == pytest.approx(0.002)
+    raw["silo"]["orifice_diameter"] = 0.003               # larger than d = 2 mm, smaller than the scaled 4 mm
+    with pytest.raises(ConfigError, match="smaller than one particle"):
+        expand(raw)
+
+
+def test_slab_volumes_exact():
+    import math
+    import numpy as np
+    from pardem.protocols.silo import slab_volumes
+    # half a unit sphere above its centre; two spheres cut by many slabs sum to their volumes
+    assert slab_volumes([0.0], [1.0], [0.0, 1.0])[0] == pytest.approx(2 * math.pi / 3, rel=1e-12)
+    v = slab_volumes([0.0, 0.5], [1.0, 0.2], np.linspace(-2, 2, 9))
+    assert v.sum() == pytest.approx(4 / 3 * math.pi * (1 + 0.2**3), rel=1e-12)

@@ -5,14 +5,19 @@ A preset is a scene file whose ``[silo]`` table replaces ``[domain]``,
 ``diameter`` with a flat bottom plate (``hopper_half_angle_deg`` absent) or a
 conical hopper of that half-angle, and a circular orifice of
 ``orifice_diameter`` closed by a gate while the silo fills by rainfall and
-settles. Optionally a top plate consolidates the fill to ``surcharge_kPa``
+settles (``count`` spheres or paired particles; with a ``[scaling]`` table
+the count is given at the reference size and becomes ``count s^-3`` particles
+s times larger, as in the uniaxial protocol). Optionally a top plate consolidates the fill to ``surcharge_kPa``
 first. Opening removes the gate; bodies that fall ``2 d`` below the orifice
 are counted and removed. Discharge stops at ``discharge_time`` or when the
 flow has stopped for ``arch_time`` with bodies still in the bin (an arch).
 
 Results (``summary.json``): discharged mass against time, the steady flow
 rate W (kg/s, slope of the discharged mass between 20 % and 80 % of the
-discharged total), the bulk density of the settled fill, Beverloo's
+discharged total), the bulk density of the settled fill (median slab solid
+fraction away from the bottom and the free surface, :func:`bulk_density`;
+``bulk_density_to_bed_top_kg_m3`` is the cruder mass over the bin volume up to
+the highest particle), Beverloo's
 prediction ``W = C ρ_b √g (D0 − k d)^{5/2}`` (C = 0.58, k = 1.5, flat bottom),
 and whether the flow arched.
 """
@@ -63,11 +68,17 @@ def expand(raw: dict) -> tuple[dict, dict]:
     if silo["wall_material"] not in raw.get("materials", {}):
         raise ConfigError(f"silo.wall_material: unknown material '{silo['wall_material']}'")
     sp = species[silo["species"]]
+    s = 1.0
+    insert_count = silo["count"]
+    if "scaling" in raw:     # coarse graining (SPEC §4): lengths x s; count given at R0, x s^-3 once (scaling.apply)
+        from pardem import scaling
+        s = scaling.factor(scaling.check_table(raw["scaling"]))
+        silo["count"] = max(1, int(round(silo["count"] * s**-3)))
     if sp.get("shape") == "sphere":
-        d = 2 * float(sp["radius"])
+        d = 2 * float(sp["radius"]) * s
         length, volume = d, math.pi / 6 * d**3
     elif sp.get("shape") == "paired":
-        d = float(sp["diameter"])
+        d = float(sp["diameter"]) * s
         length, volume = 1.5 * d, 0.88358 * d**3
     else:
         raise ConfigError("silo.species: the silo protocol takes sphere or paired species")
@@ -106,7 +117,7 @@ def expand(raw: dict) -> tuple[dict, dict]:
     raw["walls"] = walls
     raw["domain"] = {"lo": [-1.05 * R, -1.05 * R, -8 * d], "hi": [1.05 * R, 1.05 * R, top + 3 * length],
                      "periodic": [False, False, False]}
-    raw["insert"] = [{"species": silo["species"], "count": silo["count"],
+    raw["insert"] = [{"species": silo["species"], "count": insert_count,
                       "region": {"kind": "cylinder", "center": [0.0, 0.0], "radius": R if alpha is None else r0 + 0.0,
                                  "z": [hopper_h + 0.5 * length, hopper_h + 0.5 * length + fill_h]}}]
     if alpha is not None:   # rain into the cylinder part above the hopper
@@ -129,6 +140,37 @@ def flow_rate(times, mass, lo=0.2, hi=0.8) -> float:
 def beverloo(rho_bulk, orifice, d, C=0.58, k=1.5, g=9.81) -> float:
     """Beverloo's flow rate W = C ρ_b √g (D0 − k d)^{5/2} (kg/s), flat-bottomed silo (SPEC §6.3)."""
     return C * rho_bulk * math.sqrt(g) * max(orifice - k * d, 0.0) ** 2.5
+
+
+def slab_volumes(z, r, edges) -> np.ndarray:
+    """Solid volume (m³) of spheres (centre heights ``z``, radii ``r``, m) inside each slab ``edges[i:i+2]``."""
+    z, r = np.asarray(z, float)[:, None], np.asarray(r, float)[:, None]
+    lo = np.clip(np.asarray(edges[:-1], float)[None, :] - z, -r, r)
+    hi = np.clip(np.asarray(edges[1:], float)[None, :] - z, -r, r)
+    return (math.pi * ((r**2 * hi - hi**3 / 3) - (r**2 * lo - lo**3 / 3))).sum(axis=0)
+
+
+def bulk_density(sim, R, z_bottom, bed_top, d, density, margin=3.0):
+    """Bulk density (kg/m³) of the settled fill in the cylindrical part of the bin.
+
+    Median, over horizontal slabs one particle diameter ``d`` thick, of the slab's solid fraction
+    times the solid ``density``; slabs lie ``margin`` d above ``z_bottom`` (the bottom or the top
+    of the hopper) and below the highest particle top ``bed_top``, so neither the ordered first
+    layer nor the rough free surface biases it (the full bin cross-section, wall layer included,
+    counts). Element volumes are scaled so that their total is the bodies' solid volume (paired
+    spheres overlap). Returns None when the bed is too thin for one such slab.
+    """
+    lo, hi = z_bottom + margin * d, bed_top - margin * d
+    if hi - lo < d:
+        return None
+    edges = lo + d * np.arange(int((hi - lo) / d) + 1)
+    m = sim.n_elem_owned
+    local = slab_volumes(sim.elem_pos[:m, 2], sim.elem_radius[:m], edges) if m else np.zeros(edges.size - 1)
+    vols = np.array([sim.domain.exact_sum(local[i:i + 1]) for i in range(local.size)])
+    elem_total = sim.domain.exact_sum(4.0 / 3.0 * math.pi * sim.elem_radius[:m] ** 3)
+    solid_total = sim.domain.exact_sum(sim.body_mass[: sim.n_bodies]) / density
+    frac = vols * (solid_total / elem_total) / (math.pi * R**2 * d)
+    return float(np.median(frac)) * density
 
 
 def run_silo(raw: dict, out_dir: str, comm=None, overwrite=False) -> dict:
@@ -160,7 +202,7 @@ def run_silo(raw: dict, out_dir: str, comm=None, overwrite=False) -> dict:
     settle = SettleMonitor(silo["settle_ke_pe"], window=3, z_tolerance=0.1, datum=np.zeros(3))
     results = [run_stage(scene, Stage("fill", lambda _: settle.update(sim), silo["settle_max_time"],
                                       record_interval=silo["measure_interval"]), measure, recorder, progress)]
-    # bulk density of the settled fill: mass over the bin volume up to the bed top
+    # bulk density of the settled fill (see bulk_density)
     m = sim.n_elem_owned
     bed_top = sim.domain.max(float(np.max(sim.elem_pos[:m, 2] + sim.elem_radius[:m])) if m else 0.0)
     R = 0.5 * silo["diameter"]
@@ -168,7 +210,8 @@ def run_silo(raw: dict, out_dir: str, comm=None, overwrite=False) -> dict:
     r0 = 0.5 * silo["orifice_diameter"]
     vol = math.pi * R**2 * (bed_top - hh) + (math.pi * hh / 3 * (R**2 + R * r0 + r0**2) if hh > 0 else 0.0)
     total_mass = sim.domain.exact_sum(sim.body_mass[: sim.n_bodies])
-    rho_bulk = total_mass / vol
+    rho_top = total_mass / vol
+    rho_bulk = bulk_density(sim, R, hh, bed_top, d, density) or rho_top
     if silo["surcharge_kPa"] > 0:
         area = math.pi * R**2
         sim.wall_shift[i_lid, 2] = bed_top + 0.2 * d - sim.walls[i_lid].point[2]
@@ -211,7 +254,8 @@ def run_silo(raw: dict, out_dir: str, comm=None, overwrite=False) -> dict:
     predicted = beverloo(rho_bulk, silo["orifice_diameter"], d, silo["beverloo_C"], silo["beverloo_k"])
     summary = {"flow_rate_kg_s": W, "beverloo_kg_s": predicted,
                "relative_difference": (W - predicted) / predicted if predicted > 0 else float("nan"),
-               "bulk_density_kg_m3": rho_bulk, "solid_density_kg_m3": density,
+               "bulk_density_kg_m3": rho_bulk, "bulk_density_to_bed_top_kg_m3": rho_top,
+               "solid_density_kg_m3": density,
                "orifice_over_d": silo["orifice_diameter"] / d, "arched": bool(discharged.get("arched", False)),
                "discharged_bodies": discharged["count"], "discharged_mass_kg": discharged["mass"],
                "bodies": silo["count"], "hopper_half_angle_deg": silo.get("hopper_half_angle_deg"),
