@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pardem.contact.forces import (N_STATS, STAT_CONTACTS, STAT_MAX_OVERLAP_RATIO, add_gravity,
-                                   build_wall_list, empty_history, linear_fast_row, pair_forces,
+                                   build_wall_list, empty_history, pair_forces, single_row_fast_path,
                                    wall_forces_listed)
 from pardem.contact.models import (EEPA, HERTZ, LINEAR, P_K1, P_K2, P_KT, P_MODEL, P_MU,
                                    N_PARAMS)
@@ -505,11 +505,11 @@ class Simulation:
         self.pair_overlap = np.zeros(n)
         self.pair_fn = np.zeros(n)
         self._box_len = self.box_hi - self.box_lo
-        # one linear row for every pair present here: pair_forces runs its hoisted loop (same bits)
+        # one linear or EEPA row for every pair present here: pair_forces runs its hoisted loop (same bits)
         mats = np.unique(self.elem_material).tolist()
         idx = [int(self.mat_row[a, b]) for a in mats for b in mats]
         self._pp_fast_row = -1 if not idx or min(idx) < 0 else \
-            linear_fast_row([self.params[r] for r in idx], idx[0])
+            single_row_fast_path([self.params[r] for r in idx], idx[0])
         # single-sphere bodies only (ghosts too): element row == body row, member at the centre
         self._pp_spheres = bool(self.elem_gid.shape[0] == self.body_gid.shape[0] and not self.elem_offset.any())
         self._build_wall_list()

@@ -63,6 +63,64 @@ def exact_sum_local(values) -> np.ndarray:
     return partials[:n].copy()
 
 
+@njit(cache=True)
+def fsum_gathered(parts, counts, out, work):
+    """Correctly rounded totals of gathered expansions: ``out[k] = fsum(parts[r, k, :counts[r, k]]
+    over all r)`` — the algorithm of CPython's ``math.fsum`` (same result, bit for bit, for finite
+    values; a non-finite term gives the plain sum). ``parts`` (R, Q, W), ``counts`` (R, Q) int,
+    ``out`` (Q,), ``work`` a scratch vector of length >= R W."""
+    n_src = parts.shape[0]
+    for k in range(parts.shape[1]):
+        n = 0
+        finite = True
+        plain = 0.0
+        for r in range(n_src):
+            for c in range(counts[r, k]):
+                x = parts[r, k, c]
+                plain += x
+                if not math.isfinite(x):
+                    finite = False
+                i = 0
+                for m in range(n):
+                    y = work[m]
+                    if abs(x) < abs(y):
+                        x, y = y, x
+                    hi = x + y
+                    lo = y - (hi - x)
+                    if lo != 0.0:
+                        work[i] = lo
+                        i += 1
+                    x = hi
+                work[i] = x
+                n = i + 1
+        if not finite:
+            out[k] = plain
+            continue
+        hi = 0.0
+        if n > 0:
+            n -= 1
+            hi = work[n]
+            lo = 0.0
+            while n > 0:
+                x = hi
+                n -= 1
+                y = work[n]
+                hi = x + y
+                yr = hi - x
+                lo = y - yr
+                if lo != 0.0:
+                    break
+            # round half to even as CPython does: if the remaining tail has the sign of lo,
+            # the exact sum lies beyond the half-way point
+            if n > 0 and ((lo < 0.0 and work[n - 1] < 0.0) or (lo > 0.0 and work[n - 1] > 0.0)):
+                y = lo * 2.0
+                x = hi + y
+                yr = x - hi
+                if y == yr:
+                    hi = x
+        out[k] = hi
+
+
 def fsum_expansions(expansions) -> float:
     """Correctly rounded total of several expansions (any order gives the same result)."""
     return math.fsum(np.concatenate([np.asarray(e, float).ravel() for e in expansions]) if len(expansions) else [])

@@ -21,8 +21,9 @@ import math
 import numpy as np
 from numba import njit
 
-from pardem.contact.models import (LINEAR, P_DAMP, P_GAMMA_N, P_GAMMA_T, P_K1, P_KT, P_MODEL, P_MU, P_MU_ROLL,
-                                   normal_force, tangential_damping)
+from pardem.contact.models import (EEPA, FRICTION_COULOMB, LINEAR, P_CHI, P_DAMP, P_F0, P_FRICTION_LIMIT, P_GAMMA_N,
+                                   P_GAMMA_T, P_K1, P_K2, P_KADH, P_KT, P_MODEL, P_MU, P_MU_ROLL, P_N, _pow,
+                                   eepa_hysteretic_force, normal_force, tangential_damping)
 from pardem.exact_sum import expansion_add
 from pardem.walls.geometry import wall_candidate, wall_overlap
 
@@ -151,8 +152,8 @@ def pair_forces(pair_i, pair_j, pair_shift, n_pairs, box_len, n_owned_elem,
     Forces land on ghost rows too; the caller ignores them ("newton off").
 
     ``fast_row`` >= 0 says that every pair uses that row of ``params`` and
-    that it is a linear spring–dashpot without rolling friction (see
-    :func:`linear_fast_row`): the loop then runs with the parameters hoisted,
+    that it is a linear spring–dashpot or an EEPA row (see
+    :func:`single_row_fast_path`): the loop then runs with the parameters hoisted,
     doing exactly the arithmetic of :func:`resolve_contact` (same results,
     bit for bit). ``spheres`` (with ``fast_row``) says that every element,
     ghosts included, is a single-sphere body at its centre with element row
@@ -160,11 +161,13 @@ def pair_forces(pair_i, pair_j, pair_shift, n_pairs, box_len, n_owned_elem,
     """
     use_history = history.shape[1] > 0
     if fast_row >= 0:
-        _pair_forces_linear(pair_i, pair_j, pair_shift, n_pairs, box_len, n_owned_elem,
-                            elem_pos, elem_radius, elem_body, body_pos, body_vel, body_omega, body_mass,
-                            params[fast_row, P_K1], params[fast_row, P_KT], params[fast_row, P_DAMP],
-                            params[fast_row, P_GAMMA_N], params[fast_row, P_GAMMA_T], params[fast_row, P_MU],
-                            history, use_history, dt, force, torque, pair_overlap, pair_fn, stats, spheres)
+        row = params[fast_row]
+        _pair_forces_one_row(pair_i, pair_j, pair_shift, n_pairs, box_len, n_owned_elem,
+                             elem_pos, elem_radius, elem_body, body_pos, body_vel, body_omega, body_mass,
+                             body_inertia, int(row[P_MODEL]), row[P_K1], row[P_K2], row[P_F0], row[P_KADH],
+                             row[P_N], row[P_CHI], int(row[P_FRICTION_LIMIT]) == FRICTION_COULOMB,
+                             row[P_KT], row[P_DAMP], row[P_GAMMA_N], row[P_GAMMA_T], row[P_MU], row[P_MU_ROLL],
+                             history, use_history, dt, force, torque, pair_overlap, pair_fn, stats, spheres)
         return
     for k in range(n_pairs):
         i = pair_i[k]
@@ -237,32 +240,36 @@ def pair_forces(pair_i, pair_j, pair_shift, n_pairs, box_len, n_owned_elem,
             stats[STAT_CONTACTS] += 1.0
 
 
-def linear_fast_row(rows_used, row_index) -> int:
-    """``row_index`` when the only parameter row in ``rows_used`` is linear without rolling
-    friction (the hoisted loop of :func:`pair_forces` applies), else -1."""
+def single_row_fast_path(rows_used, row_index) -> int:
+    """``row_index`` when every row in ``rows_used`` equals the first and it is a linear or an
+    EEPA row (the hoisted loop of :func:`pair_forces` applies), else -1."""
     if row_index < 0 or len(rows_used) == 0:
         return -1
     r0 = rows_used[0]
     for r in rows_used:
         if not np.array_equal(r, r0):
             return -1
-    if int(r0[P_MODEL]) != LINEAR or r0[P_MU_ROLL] != 0.0:
+    if int(r0[P_MODEL]) not in (LINEAR, EEPA):
         return -1
     return int(row_index)
 
 
 @njit(cache=True)
-def _pair_forces_linear(pair_i, pair_j, pair_shift, n_pairs, box_len, n_owned_elem,
-                        elem_pos, elem_radius, elem_body, body_pos, body_vel, body_omega, body_mass,
-                        kn, kt, damp, gamma_n, gamma_t, mu, history, use_history, dt,
-                        force, torque, pair_overlap, pair_fn, stats, spheres):
-    """:func:`pair_forces` for one linear row without rolling friction (same arithmetic)."""
+def _pair_forces_one_row(pair_i, pair_j, pair_shift, n_pairs, box_len, n_owned_elem,
+                         elem_pos, elem_radius, elem_body, body_pos, body_vel, body_omega, body_mass, body_inertia,
+                         model, k1, k2, f0, kadh, n_exp, chi, coulomb, kt, damp, gamma_n, gamma_t, mu, mu_r,
+                         history, use_history, dt, force, torque, pair_overlap, pair_fn, stats, spheres):
+    """:func:`pair_forces` for one linear or EEPA parameter row, its slots passed as scalars
+    (``coulomb``: the plain Coulomb friction limit): the arithmetic of :func:`resolve_contact`
+    and :func:`normal_force` in the same order, without per-pair row views or model lookups."""
     lx = box_len[0]
     ly = box_len[1]
     lz = box_len[2]
     friction = use_history and mu > 0.0
+    eepa = model == EEPA
     max_ratio = stats[STAT_MAX_OVERLAP_RATIO]
     n_contacts = stats[STAT_CONTACTS]
+    n_cols = history.shape[1]
     for k in range(n_pairs):
         i = pair_i[k]
         j = pair_j[k]
@@ -279,11 +286,8 @@ def _pair_forces_linear(pair_i, pair_j, pair_shift, n_pairs, box_len, n_owned_el
         if dist2 >= rsum * rsum:
             pair_overlap[k] = rsum - math.sqrt(dist2)
             pair_fn[k] = 0.0
-            if use_history:
-                history[k, 0] = 0.0
-                history[k, 1] = 0.0
-                history[k, 2] = 0.0
-                history[k, 3] = 0.0
+            for c in range(n_cols):
+                history[k, c] = 0.0
             continue
         dist = math.sqrt(dist2)
         delta = rsum - dist
@@ -324,24 +328,44 @@ def _pair_forces_linear(pair_i, pair_j, pair_shift, n_pairs, box_len, n_owned_el
         mi = body_mass[bi]
         mj = body_mass[bj]
         m_eff = mi * mj / (mi + mj)
-        # normal law (models.normal_force, LINEAR)
         vn = vrx * nx + vry * ny + vrz * nz
-        if damp != 0.0:
-            beta = damp * math.sqrt(m_eff * kn) + gamma_n * m_eff
+        # normal law (models.normal_force)
+        if eepa:
+            plastic = history[k, 3] if use_history else 0.0
+            f_hys, plastic_new, _branch = eepa_hysteretic_force(delta, plastic, k1, k2, f0, kadh, n_exp, chi)
+            if n_exp == 1.0:
+                k_damp = k1
+            else:
+                r_eff = r_i * r_j / rsum
+                d_floor = delta if delta > 1e-3 * r_eff else 1e-3 * r_eff
+                k_damp = n_exp * k1 * d_floor ** (n_exp - 1.0)
+            fn = f_hys + damp * math.sqrt(m_eff * k_damp) * vn
+            if coulomb:
+                base = abs(fn)
+            else:
+                base = f_hys - f0
+                if kadh != 0.0:
+                    base += kadh * _pow(delta, chi)
+                base = abs(base)
         else:
-            beta = gamma_n * m_eff          # == 0 * sqrt(.) + gamma_n m*, bit for bit
-        fn = kn * delta + beta * vn
+            plastic_new = 0.0
+            if damp != 0.0:
+                beta = damp * math.sqrt(m_eff * k1) + gamma_n * m_eff
+            else:
+                beta = gamma_n * m_eff          # == 0 * sqrt(.) + gamma_n m*, bit for bit
+            fn = k1 * delta + beta * vn
+            base = abs(fn)
         fx = -fn * nx
         fy = -fn * ny
         fz = -fn * nz
         if use_history:
-            history[k, 3] = 0.0
+            history[k, 3] = plastic_new
             if friction:
                 vtx = vrx - vn * nx
                 vty = vry - vn * ny
                 vtz = vrz - vn * nz
                 sx, sy, sz, sliding = tangential_spring(history[k, 0], history[k, 1], history[k, 2], nx, ny, nz,
-                                                        vtx, vty, vtz, kt, dt, mu * abs(fn))
+                                                        vtx, vty, vtz, kt, dt, mu * base)
                 if sliding:
                     fx += sx
                     fy += sy
@@ -357,18 +381,44 @@ def _pair_forces_linear(pair_i, pair_j, pair_shift, n_pairs, box_len, n_owned_el
                 history[k, 0] = sx
                 history[k, 1] = sy
                 history[k, 2] = sz
+        rix = 0.0
+        riy = 0.0
+        riz = 0.0
+        rjx = 0.0
+        rjy = 0.0
+        rjz = 0.0
+        if mu_r > 0.0:
+            wrx = wix - wjx
+            wry = wiy - wjy
+            wrz = wiz - wjz
+            wmag = math.sqrt(wrx * wrx + wry * wry + wrz * wrz)
+            if wmag > 0.0:
+                t_i = mu_r * abs(fn) * r_i
+                cap = body_inertia[bi] * wmag / dt
+                if t_i > cap:
+                    t_i = cap
+                rix = -t_i * wrx / wmag
+                riy = -t_i * wry / wmag
+                riz = -t_i * wrz / wmag
+                t_j = mu_r * abs(fn) * r_j
+                cap = body_inertia[bj] * wmag / dt
+                if t_j > cap:
+                    t_j = cap
+                rjx = t_j * wrx / wmag
+                rjy = t_j * wry / wmag
+                rjz = t_j * wrz / wmag
         force[bi, 0] += fx
         force[bi, 1] += fy
         force[bi, 2] += fz
         force[bj, 0] -= fx
         force[bj, 1] -= fy
         force[bj, 2] -= fz
-        torque[bi, 0] += aiy * fz - aiz * fy + 0.0
-        torque[bi, 1] += aiz * fx - aix * fz + 0.0
-        torque[bi, 2] += aix * fy - aiy * fx + 0.0
-        torque[bj, 0] -= ajy * fz - ajz * fy - 0.0
-        torque[bj, 1] -= ajz * fx - ajx * fz - 0.0
-        torque[bj, 2] -= ajx * fy - ajy * fx - 0.0
+        torque[bi, 0] += aiy * fz - aiz * fy + rix
+        torque[bi, 1] += aiz * fx - aix * fz + riy
+        torque[bi, 2] += aix * fy - aiy * fx + riz
+        torque[bj, 0] -= ajy * fz - ajz * fy - rjx
+        torque[bj, 1] -= ajz * fx - ajx * fz - rjy
+        torque[bj, 2] -= ajx * fy - ajy * fx - rjz
         pair_overlap[k] = delta
         pair_fn[k] = fn
         ratio = delta / min(r_i, r_j)

@@ -33,7 +33,7 @@ import numpy as np
 from mpi4py import MPI
 
 from pardem.engine import MAX_MEMBERS, SceneError
-from pardem.exact_sum import exact_sum_local, fsum_expansions
+from pardem.exact_sum import exact_sum_local, fsum_expansions, fsum_gathered
 
 GHOST_STATE_COLUMNS = 13  # pos 3, vel 3, omega 3, quat 4
 
@@ -315,8 +315,7 @@ class MPIDomain:
         recv = np.empty((self.size, q, width + 1))
         self.comm.Allgather(send, recv)
         out = np.empty(q)
-        for k in range(q):
-            out[k] = fsum_expansions([recv[r, k, : int(recv[r, k, width])] for r in range(self.size)])
+        fsum_gathered(recv[:, :, :width], recv[:, :, width].astype(np.int64), out, np.empty(self.size * width))
         return out
 
     def allgather(self, obj) -> list:

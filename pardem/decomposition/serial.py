@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pardem.exact_sum import exact_sum_local, fsum_expansions
+from pardem.exact_sum import exact_sum_local, fsum_expansions, fsum_gathered
 
 
 class SerialDomain:
@@ -54,7 +54,9 @@ class SerialDomain:
 
     def exact_sums(self, partials: np.ndarray, counts: np.ndarray) -> np.ndarray:
         """Totals of several quantities whose local expansions are ``partials[k, :counts[k]]``."""
-        return np.array([fsum_expansions([partials[k, : counts[k]]]) for k in range(partials.shape[0])])
+        out = np.empty(partials.shape[0])
+        fsum_gathered(partials[None], counts[None], out, np.empty(partials.shape[1]))
+        return out
 
     def allgather(self, obj) -> list:
         return [obj]
