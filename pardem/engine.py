@@ -537,7 +537,9 @@ class Simulation:
         self._wall_list_n = n
         self._wall_list_shift = self.wall_shift.copy()
 
-    def _compute_forces(self):
+    def _compute_forces(self, wall_totals: bool = True):
+        """Forces and torques on bodies; with ``wall_totals`` also the exact (rank-independent)
+        net force on each wall, a collective reduction (every rank passes the same flag)."""
         nb = self.n_bodies
         self.body_force[:] = 0.0
         self.body_torque[:] = 0.0
@@ -559,8 +561,10 @@ class Simulation:
                         self.wall_type, self.wall_geom, self.wall_shift, self.wall_vel, self.wall_active,
                         self.wall_material, self.mat_row, self.params, self.wall_history, self.dt,
                         self.body_force, self.body_torque, self.wall_partials, self.wall_partial_count,
-                        self.wall_contacts, self._stats)
-            self.wall_force[:] = self.domain.exact_sums(self.wall_partials, self.wall_partial_count).reshape(-1, 3)
+                        self.wall_contacts, self._stats, wall_totals)
+            if wall_totals:
+                self.wall_force[:] = self.domain.exact_sums(self.wall_partials,
+                                                            self.wall_partial_count).reshape(-1, 3)
         self._forces_valid = True
 
     def _update_ghosts_or_rebuild(self):
@@ -619,7 +623,9 @@ class Simulation:
         dt = self.dt
         h = 0.5 * dt
         t0 = time.perf_counter()
-        for _ in range(n_steps):
+        # wall totals every step only when a motion law reads them; else on the last step
+        every_step = any(getattr(w.motion, "uses_force", True) for w in self.walls)
+        for step_k in range(n_steps):
             nb = self.n_bodies
             # first half-kick, drift, omega from L: one sweep (same arithmetic as kick, drift, angular_velocity)
             kick_drift(self.body_vel, self.body_angmom, self.body_force, self.body_torque, self.body_inv_mass,
@@ -631,7 +637,7 @@ class Simulation:
                 self.wall_shift[k] += v * dt
             self._update_ghosts_or_rebuild()
             nb = self.n_bodies
-            self._compute_forces()
+            self._compute_forces(every_step or step_k == n_steps - 1)
             kick(self.body_vel, self.body_angmom, self.body_force, self.body_torque, self.body_inv_mass, h, nb)
             self.time += dt
             self.step_count += 1

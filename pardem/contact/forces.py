@@ -435,8 +435,9 @@ def _wall_contact(i, w, elem_pos, elem_radius, elem_body, elem_material,
                   body_pos, body_vel, body_omega, body_mass, body_inertia,
                   wall_type, wall_geom, wall_shift, wall_vel, wall_material,
                   mat_row, params, wall_history, use_history, dt,
-                  force, torque, wall_partials, wall_count, wall_contacts, stats):
-    """One element–wall contact of :func:`wall_forces` (element row i, wall w)."""
+                  force, torque, wall_partials, wall_count, wall_contacts, stats, totals):
+    """One element–wall contact of :func:`wall_forces` (element row i, wall w); ``totals``: add
+    the force on the wall to its exact expansion."""
     b = elem_body[i]
     r_i = elem_radius[i]
     delta, nx, ny, nz = wall_overlap(wall_type[w], wall_geom[w], wall_shift[w, 0], wall_shift[w, 1],
@@ -466,9 +467,10 @@ def _wall_contact(i, w, elem_pos, elem_radius, elem_body, elem_material,
     torque[b, 0] += ay * fz - az * fy + rix
     torque[b, 1] += az * fx - ax * fz + riy
     torque[b, 2] += ax * fy - ay * fx + riz
-    wall_count[3 * w] = expansion_add(wall_partials[3 * w], wall_count[3 * w], -fx)
-    wall_count[3 * w + 1] = expansion_add(wall_partials[3 * w + 1], wall_count[3 * w + 1], -fy)
-    wall_count[3 * w + 2] = expansion_add(wall_partials[3 * w + 2], wall_count[3 * w + 2], -fz)
+    if totals:
+        wall_count[3 * w] = expansion_add(wall_partials[3 * w], wall_count[3 * w], -fx)
+        wall_count[3 * w + 1] = expansion_add(wall_partials[3 * w + 1], wall_count[3 * w + 1], -fy)
+        wall_count[3 * w + 2] = expansion_add(wall_partials[3 * w + 2], wall_count[3 * w + 2], -fz)
     wall_contacts[w] += 1
     ratio = delta / r_i
     if ratio > stats[STAT_MAX_OVERLAP_RATIO]:
@@ -502,7 +504,7 @@ def wall_forces(n_owned_elem, elem_pos, elem_radius, elem_body, elem_material,
                           body_pos, body_vel, body_omega, body_mass, body_inertia,
                           wall_type, wall_geom, wall_shift, wall_vel, wall_material,
                           mat_row, params, wall_history, use_history, dt,
-                          force, torque, wall_partials, wall_count, wall_contacts, stats)
+                          force, torque, wall_partials, wall_count, wall_contacts, stats, True)
 
 
 @njit(cache=True)
@@ -538,8 +540,9 @@ def wall_forces_listed(list_elem, list_wall, n_list, elem_pos, elem_radius, elem
                        body_pos, body_vel, body_omega, body_mass, body_inertia,
                        wall_type, wall_geom, wall_shift, wall_vel, wall_active, wall_material,
                        mat_row, params, wall_history, dt,
-                       force, torque, wall_partials, wall_count, wall_contacts, stats):
-    """:func:`wall_forces` over the first ``n_list`` candidates of :func:`build_wall_list`."""
+                       force, torque, wall_partials, wall_count, wall_contacts, stats, totals=True):
+    """:func:`wall_forces` over the first ``n_list`` candidates of :func:`build_wall_list`;
+    ``totals=False`` skips the exact wall-force expansions (forces on bodies are unchanged)."""
     use_history = wall_history.shape[2] > 0
     for q in range(n_list):
         w = list_wall[q]
@@ -549,7 +552,7 @@ def wall_forces_listed(list_elem, list_wall, n_list, elem_pos, elem_radius, elem
                       body_pos, body_vel, body_omega, body_mass, body_inertia,
                       wall_type, wall_geom, wall_shift, wall_vel, wall_material,
                       mat_row, params, wall_history, use_history, dt,
-                      force, torque, wall_partials, wall_count, wall_contacts, stats)
+                      force, torque, wall_partials, wall_count, wall_contacts, stats, totals)
 
 
 @njit(cache=True)

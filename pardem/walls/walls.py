@@ -14,7 +14,8 @@ velocity (m/s); the engine integrates the displacement. Motion laws:
   ``target_force`` (N), then stops;
 * ``FunctionOfTime(f)`` – displacement (m, 3-vector) = f(t).
 
-The net force the particles exert on every wall is recorded each step.
+The net force the particles exert on every wall is totalled (exactly, the same on any number of
+ranks) on every step when a motion law needs it, else on the last step of each ``step`` call.
 """
 from __future__ import annotations
 
@@ -28,9 +29,14 @@ from pardem.walls.geometry import CONE, CYLINDER, PLANE, WALL_GEOM_SIZE
 
 
 class Motion:
-    """Base motion law: returns the wall velocity (m/s) for the coming step."""
+    """Base motion law: returns the wall velocity (m/s) for the coming step.
+
+    ``uses_force``: whether :meth:`velocity` reads the particles' force on the wall; when no
+    wall's law does, the engine totals wall forces only on the last step of each
+    :meth:`Simulation.step` call (a law of your own that reads it keeps the default True)."""
 
     done = False
+    uses_force = True
 
     def velocity(self, t: float, dt: float, displacement: np.ndarray, force: np.ndarray) -> np.ndarray:
         return np.zeros(3)
@@ -40,11 +46,12 @@ class Motion:
 
 
 class Fixed(Motion):
-    pass
+    uses_force = False
 
 
 @dataclass
 class ConstantVelocity(Motion):
+    uses_force = False
     v: tuple
 
     def velocity(self, t, dt, displacement, force):
@@ -53,6 +60,7 @@ class ConstantVelocity(Motion):
 
 @dataclass
 class MoveToPosition(Motion):
+    uses_force = False
     v: tuple
     target: float  # displacement along v̂ at which to stop (m)
     done: bool = False
@@ -91,6 +99,7 @@ class MoveUntilForce(Motion):
 
 @dataclass
 class FunctionOfTime(Motion):
+    uses_force = False
     f: Callable[[float], np.ndarray]
 
     def velocity(self, t, dt, displacement, force):
