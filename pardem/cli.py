@@ -39,7 +39,8 @@ def _args_run(p):
     p.add_argument("--fill-only", action="store_true",
                    help="uniaxial presets: fill and confined loading only (saves one state per level)")
     p.add_argument("--restart", metavar="CHECKPOINT",
-                   help="continue from a checkpoint (or the newest one in a run directory), on any rank count")
+                   help="continue from a checkpoint (or the newest one in a run directory), on any rank count; "
+                        "uniaxial and silo presets: the --out directory, whose unfinished parts continue")
 
 
 def _user_error(exc, comm) -> int:
@@ -55,17 +56,19 @@ def _cmd_run(args):
     from pardem.engine import SceneError
     from pardem.scene import run_scene
 
+    from pardem.protocols.stages import Interrupted
+
     comm = get_comm()
     try:
         raw = config.load_raw(args.config, args.overrides)
         if "silo" in raw:
             from pardem.protocols.silo import run_silo
-            run_silo(raw, args.out, comm=comm, overwrite=args.overwrite)
+            run_silo(raw, args.out, comm=comm, overwrite=args.overwrite, restart=args.restart)
             return 0
         if "uniaxial" in raw:
             from pardem.protocols.uniaxial import run_uniaxial
             result = run_uniaxial(raw, args.out, comm=comm, level=args.level, fill_only=args.fill_only,
-                                  overwrite=args.overwrite)
+                                  overwrite=args.overwrite, restart=args.restart)
             if comm.rank == 0:
                 ff = result.get("flow_function")
                 if ff is not None:
@@ -77,6 +80,8 @@ def _cmd_run(args):
         cfg = config.validate(raw)
         summary = run_scene(cfg, args.out, steps=args.steps, until=args.until, comm=comm,
                             overwrite=args.overwrite, restart=args.restart)
+    except Interrupted:                        # a protocol checkpointed on SIGTERM/SIGUSR1 (message printed)
+        return 75
     except (ValueError, SceneError) as exc:   # ConfigError, InsertionError, SceneError: one line, no traceback
         # raised on every rank alike (validation is deterministic), so all ranks return together
         return _user_error(exc, comm)

@@ -237,7 +237,7 @@ def run_scene(cfg: dict, out_dir: str, steps=None, until=None, comm=None, overwr
     Checkpoints are written every ``output.checkpoint_interval`` steps, every
     ``output.checkpoint_minutes`` of wall time, and on SIGTERM/SIGUSR1, after
     which the run ends with status "interrupted"."""
-    from pardem.io.checkpoint import CheckpointError, StopSignal, read_checkpoint, write_checkpoint
+    from pardem.io.checkpoint import StopSignal, restore_checkpoint, write_checkpoint
     rank = comm.rank if comm is not None else 0
     size = comm.size if comm is not None else 1
     run = cfg["run"]
@@ -252,14 +252,7 @@ def run_scene(cfg: dict, out_dir: str, steps=None, until=None, comm=None, overwr
     scene = Scene(cfg, comm)
     sim = scene.sim
     if restart is not None:
-        parts, manifest = read_checkpoint(restart)
-        if manifest["scene"].get("fingerprint") != config_fingerprint(cfg):
-            raise CheckpointError(f"--restart {restart}: the checkpoint was written for a different scene "
-                                  f"(its physics sections differ from {cfg.get('_source', 'this configuration')})")
-        sim.restore_state(parts, manifest["scalars"])
-        if hasattr(sim.domain, "_rebuilds"):
-            sim.domain._rebuilds = int(manifest["scalars"].get("domain_rebuilds", 0))
-        scene.restore_state(manifest["scene"])
+        restore_checkpoint(scene, restart)
         dt, frac = sim.dt, sim.dt_fraction
     else:
         scene.insert_due()

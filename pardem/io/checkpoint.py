@@ -5,7 +5,9 @@ Layout (``format_version`` 1)::
     RUN_DIR/checkpoints/step0000012000/
         manifest.json      format_version, step, time, ranks, per-part size and SHA-256,
                            the engine's scalars (time, counters, walls and their motion
-                           state, RNG state, ...) and the scene's (pending insertions)
+                           state, RNG state, ...), the scene's (pending insertions), the
+                           walls' motion laws, and for protocol runs the protocol's
+                           state (pardem.protocols.stages.ProtocolRun)
         rank0.npz ...      each rank's owned rows (pardem.engine.Simulation.checkpoint_state)
 
 Writing is atomic: parts and manifest go into ``step….tmp/``, are flushed and
@@ -18,7 +20,8 @@ with a one-line message.
 
 Slurm sends SIGUSR1 (``--signal``) or SIGTERM before a time limit:
 :class:`StopSignal` records it, the run loop agrees on it across ranks (one
-reduction), writes a checkpoint and exits cleanly.
+reduction), writes a checkpoint and exits cleanly (status 75). The protocols
+(uniaxial, silo) do the same between two chunks of a stage.
 """
 from __future__ import annotations
 
@@ -63,8 +66,37 @@ def _json_default(o):
     raise TypeError(type(o))
 
 
-def write_checkpoint(scene, run_dir: str, keep: int = 2) -> str:
-    """Write a checkpoint of ``scene`` (collective over the scene's ranks); returns its path."""
+def motion_spec(motion) -> dict:
+    """JSON description of a wall motion law (pardem.walls.walls), rebuilt by :func:`motion_from_spec`."""
+    import dataclasses
+    spec = {"kind": type(motion).__name__, "done": bool(motion.done)}
+    if dataclasses.is_dataclass(motion):
+        for f in dataclasses.fields(motion):
+            v = getattr(motion, f.name)
+            if callable(v):                  # FunctionOfTime: the function itself cannot be stored
+                spec["callable"] = True
+                continue
+            spec[f.name] = list(v) if isinstance(v, (tuple, list, np.ndarray)) else v
+    return spec
+
+
+def motion_from_spec(spec: dict, current):
+    """The motion law ``spec`` describes; ``current`` (the scene's) is kept when the spec holds a function."""
+    from pardem.walls import walls
+    if spec.get("callable"):
+        if type(current).__name__ != spec["kind"]:
+            raise CheckpointError(f"checkpoint: a wall moved by a {spec['kind']} that cannot be rebuilt")
+        return current
+    fields = {k: (tuple(v) if isinstance(v, list) else v) for k, v in spec.items() if k not in ("kind", "done")}
+    motion = getattr(walls, spec["kind"])(**fields)
+    motion.done = bool(spec["done"])
+    return motion
+
+
+def write_checkpoint(scene, run_dir: str, keep: int = 2, protocol: dict | None = None) -> str:
+    """Write a checkpoint of ``scene`` (collective over the scene's ranks); returns its path.
+
+    ``protocol``: JSON state of a protocol run, stored in the manifest (its ``protocol`` key)."""
     sim = scene.sim
     dom = sim.domain
     arrays, scalars = sim.checkpoint_state()
@@ -88,7 +120,10 @@ def write_checkpoint(scene, run_dir: str, keep: int = 2) -> str:
     if dom.rank == 0:
         manifest = {"format_version": FORMAT_VERSION, "step": sim.step_count, "time": sim.time,
                     "ranks": dom.size, "parts": {n: {"bytes": b, "sha256": d} for n, b, d in digests},
-                    "scalars": scalars, "scene": scene.checkpoint_state()}
+                    "scalars": scalars, "scene": scene.checkpoint_state(),
+                    "wall_motions": [motion_spec(w.motion) for w in sim.walls]}
+        if protocol is not None:
+            manifest["protocol"] = protocol
         mpath = os.path.join(tmp, "manifest.json")
         with open(mpath, "w") as fh:
             json.dump(manifest, fh, default=_json_default)
@@ -116,6 +151,14 @@ def latest_checkpoint(path: str) -> str:
     if not done:
         raise CheckpointError(f"--restart {path}: no complete checkpoint found")
     return os.path.join(base, done[-1])
+
+
+def find_checkpoint(run_dir: str) -> str | None:
+    """The newest complete checkpoint of a run directory, or None when it holds none."""
+    try:
+        return latest_checkpoint(run_dir)
+    except CheckpointError:
+        return None
 
 
 def read_checkpoint(path: str):
@@ -147,6 +190,28 @@ def read_checkpoint(path: str):
     return parts, manifest
 
 
+def restore_checkpoint(scene, path: str, option: str = "--restart", loaded=None) -> dict:
+    """Continue ``scene`` from the checkpoint at ``path`` (collective, any rank count); returns the manifest.
+
+    Refuses (CheckpointError) a checkpoint written for other physics than ``scene.cfg``.
+    Restores the bodies and contact history (Simulation.restore_state), the
+    decomposition's rebuild counter, the pending insertions and the walls' motion laws.
+    ``loaded``: the (parts, manifest) of :func:`read_checkpoint`, when already read."""
+    from pardem.scene import config_fingerprint
+    parts, manifest = loaded if loaded is not None else read_checkpoint(path)
+    if manifest["scene"].get("fingerprint") != config_fingerprint(scene.cfg):
+        raise CheckpointError(f"{option} {path}: the checkpoint was written for a different scene "
+                              f"(its physics sections differ from {scene.cfg.get('_source', 'this configuration')})")
+    sim = scene.sim
+    sim.restore_state(parts, manifest["scalars"])
+    if hasattr(sim.domain, "_rebuilds"):
+        sim.domain._rebuilds = int(manifest["scalars"].get("domain_rebuilds", 0))
+    scene.restore_state(manifest["scene"])
+    for w, spec in zip(sim.walls, manifest.get("wall_motions", [])):
+        w.motion = motion_from_spec(spec, w.motion)
+    return manifest
+
+
 class StopSignal:
     """Records SIGTERM / SIGUSR1 (what Slurm sends before a time limit) for a clean checkpoint and exit."""
 
@@ -165,6 +230,11 @@ class StopSignal:
     def agreed(self, domain) -> bool:
         """True on every rank when any rank received a signal (one reduction)."""
         return bool(domain.max(1 if self.received else 0))
+
+    def poll(self, domain, due: bool = False) -> tuple[bool, bool]:
+        """(signalled on any rank, ``due`` on any rank): one reduction for both."""
+        flags = domain.max(np.array([1 if self.received else 0, 1 if due else 0], dtype=np.int64))
+        return bool(flags[0]), bool(flags[1])
 
     def restore(self):
         for s, h in self._old.items():

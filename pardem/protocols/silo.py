@@ -28,13 +28,13 @@ import json
 import math
 import os
 import sys
-import time
 
 import numpy as np
 
 from pardem.config import ConfigError, _check_table, _positive, validate
 from pardem.measure import SettleMonitor, kinetic_energy
-from pardem.protocols.stages import SeriesRecorder, Stage, StageProgress, ensure_dir, run_stage
+from pardem.protocols.stages import (ProtocolRun, SeriesRecorder, Stage, StageProgress, check_restart_dir,
+                                     drop_checkpoints, ensure_dir)
 from pardem.walls.walls import MoveUntilForce
 
 SILO = {
@@ -173,55 +173,108 @@ def bulk_density(sim, R, z_bottom, bed_top, d, density, margin=3.0):
     return float(np.median(frac)) * density
 
 
-def run_silo(raw: dict, out_dir: str, comm=None, overwrite=False) -> dict:
-    """``pardem run SILO_PRESET``: fill, settle, (surcharge,) open, discharge; summary and plot."""
+def run_silo(raw: dict, out_dir: str, comm=None, overwrite=False, restart=None) -> dict:
+    """``pardem run SILO_PRESET``: fill, settle, (surcharge,) open, discharge; summary and plot.
+
+    On SIGTERM/SIGUSR1 the running stage checkpoints (``OUT/checkpoints``) and every
+    rank raises :class:`~pardem.protocols.stages.Interrupted`; ``restart`` (the run
+    directory, ``out_dir``) continues from the newest checkpoint, bitwise as if uninterrupted."""
+    from pardem.io.checkpoint import CheckpointError, StopSignal, find_checkpoint
     from pardem.scene import Scene
     cfg, silo = expand(raw)
     rank = comm.rank if comm is not None else 0
-    if os.path.exists(os.path.join(out_dir, "summary.json")) and not overwrite:
+    ck = None
+    if restart is not None:
+        check_restart_dir(restart, out_dir)
+        if os.path.exists(os.path.join(out_dir, "summary.json")):
+            raise ConfigError(f"--restart {restart}: the run in {out_dir} is finished (summary.json)")
+        ck = find_checkpoint(out_dir)
+        if ck is None:
+            raise CheckpointError(f"--restart {restart}: no checkpoint in {out_dir} to continue from")
+    elif os.path.exists(os.path.join(out_dir, "summary.json")) and not overwrite:
         raise ConfigError(f"--out {out_dir}: already holds a run (summary.json); use --overwrite or a new directory")
-    t0 = time.perf_counter()
     scene = Scene(cfg, comm)
     sim = scene.sim
-    scene.insert_due()
-    s = cfg["simulation"]
-    sim.set_time_step(dt=s.get("dt"), fraction=s.get("dt_fraction"))
-    sim.setup()
     progress = StageProgress(enabled=(rank == 0))
     recorder = SeriesRecorder()
+    stop = StopSignal()
+    try:
+        P = ProtocolRun("silo", scene, out_dir, None, recorder, progress, stop, params=silo, output=cfg["output"],
+                        hint=f"continue with the same command and --restart {out_dir}")
+        if ck is not None:
+            P.restore(ck)
+        else:
+            drop_checkpoints(out_dir, rank)
+            scene.insert_due()
+            s = cfg["simulation"]
+            sim.set_time_step(dt=s.get("dt"), fraction=s.get("dt_fraction"))
+            sim.setup()
+        summary = _silo_stages(P, cfg, silo, out_dir)
+    finally:
+        stop.restore()
+    summary["wall_time_s"] = P.elapsed()
+    if rank == 0:
+        ensure_dir(out_dir)
+        recorder.write_csv(os.path.join(out_dir, "series.csv"))
+        with open(os.path.join(out_dir, "summary.json"), "w") as fh:
+            json.dump(summary, fh, indent=2)
+        times, masses = summary["discharge_curve"]["time_s"], summary["discharge_curve"]["mass_kg"]
+        _plot(out_dir, times, masses, summary["flow_rate_kg_s"], summary["beverloo_kg_s"], summary["arched"])
+        print(f"pardem: silo: W = {summary['flow_rate_kg_s']:.4g} kg/s, Beverloo {summary['beverloo_kg_s']:.4g} "
+              f"kg/s, {'ARCHED' if summary['arched'] else 'discharging'}; results in {out_dir}")
+    return summary
+
+
+def _silo_stages(P: ProtocolRun, cfg: dict, silo: dict, out_dir: str) -> dict:
+    """The silo's stages on a fresh or restored ProtocolRun; returns the summary (all ranks)."""
+    sim = P.sim
+    st = P.state                          # everything the stages share (checkpointed)
     d = silo["particle_diameter"]
-    discharged = {"count": 0, "mass": 0.0, "last_change": 0.0}
+    discharged = st.setdefault("discharged", {"count": 0, "mass": 0.0, "last_change": 0.0})
+    times, masses = st.setdefault("times", []), st.setdefault("masses", [])
     density = cfg["materials"][cfg["species"][silo["species"]]["material"]]["density"]
     i_lid = sim.wall_index("lid")
+    i_base = [sim.wall_index(w["name"]) for w in cfg["walls"] if w["name"] in ("bottom", "gate")]
+    base_area = math.pi * (0.5 * silo["diameter"]) ** 2
+    R = 0.5 * silo["diameter"]
 
     def measure(_):
         return {"time": sim.time, "step": sim.step_count, "bodies": int(sim.domain.sum(sim.n_bodies)),
                 "discharged_bodies": discharged["count"], "discharged_mass_kg": discharged["mass"],
-                "kinetic_energy_J": kinetic_energy(sim), "lid_force_N": float(sim.wall_force[i_lid, 2])}
+                "kinetic_energy_J": kinetic_energy(sim), "lid_force_N": float(sim.wall_force[i_lid, 2]),
+                # mean vertical stress on the flat bottom and gate (Pa); 0 for a hopper
+                "bottom_stress_Pa": -float(sum(sim.wall_force[k, 2] for k in i_base)) / base_area}
 
+    P.measure = measure
     settle = SettleMonitor(silo["settle_ke_pe"], window=3, z_tolerance=0.1, datum=np.zeros(3))
-    results = [run_stage(scene, Stage("fill", lambda _: settle.update(sim), silo["settle_max_time"],
-                                      record_interval=silo["measure_interval"]), measure, recorder, progress)]
-    # bulk density of the settled fill (see bulk_density)
-    m = sim.n_elem_owned
-    bed_top = sim.domain.max(float(np.max(sim.elem_pos[:m, 2] + sim.elem_radius[:m])) if m else 0.0)
-    R = 0.5 * silo["diameter"]
-    hh = silo["hopper_height"]
-    r0 = 0.5 * silo["orifice_diameter"]
-    vol = math.pi * R**2 * (bed_top - hh) + (math.pi * hh / 3 * (R**2 + R * r0 + r0**2) if hh > 0 else 0.0)
-    total_mass = sim.domain.exact_sum(sim.body_mass[: sim.n_bodies])
-    rho_top = total_mass / vol
-    rho_bulk = bulk_density(sim, R, hh, bed_top, d, density) or rho_top
-    if silo["surcharge_kPa"] > 0:
-        area = math.pi * R**2
-        sim.wall_shift[i_lid, 2] = bed_top + 0.2 * d - sim.walls[i_lid].point[2]
-        sim.walls[i_lid].motion = MoveUntilForce((0.0, 0.0, -silo["surcharge_speed"]), silo["surcharge_kPa"] * 1e3 * area)
-        results.append(run_stage(scene, Stage("surcharge", lambda _: sim.walls[i_lid].motion.done,
-                                              silo["settle_max_time"], record_interval=silo["measure_interval"]),
-                                 measure, recorder, progress))
-    times, masses = [], []
+    settle.history = st.setdefault("settle_history", [])      # shared: appended to in place
+
+    def settled(_, res):
+        # bulk density of the settled fill (see bulk_density)
+        m = sim.n_elem_owned
+        bed_top = sim.domain.max(float(np.max(sim.elem_pos[:m, 2] + sim.elem_radius[:m])) if m else 0.0)
+        hh = silo["hopper_height"]
+        r0 = 0.5 * silo["orifice_diameter"]
+        vol = math.pi * R**2 * (bed_top - hh) + (math.pi * hh / 3 * (R**2 + R * r0 + r0**2) if hh > 0 else 0.0)
+        total_mass = sim.domain.exact_sum(sim.body_mass[: sim.n_bodies])
+        st["bed_top"] = bed_top
+        st["rho_top"] = total_mass / vol
+        st["rho_bulk"] = bulk_density(sim, R, hh, bed_top, d, density) or st["rho_top"]
+
+    results = [P.run(Stage("fill", lambda _: settle.update(sim), silo["settle_max_time"], leave=settled,
+                           record_interval=silo["measure_interval"]))]
+    if silo["surcharge_kPa"] > 0 and results[-1].reason != "unstable":
+        def surcharge(_):
+            area = math.pi * R**2
+            sim.wall_shift[i_lid, 2] = st["bed_top"] + 0.2 * d - sim.walls[i_lid].point[2]
+            sim.walls[i_lid].motion = MoveUntilForce((0.0, 0.0, -silo["surcharge_speed"]),
+                                                     silo["surcharge_kPa"] * 1e3 * area)
+
+        results.append(P.run(Stage("surcharge", lambda _: sim.walls[i_lid].motion.done, silo["settle_max_time"],
+                                   enter=surcharge, record_interval=silo["measure_interval"])))
 
     def open_gate(_):
+        st["bottom_stress"] = measure(None)["bottom_stress_Pa"]    # the fill's stress on the base before opening
         sim.set_wall_active("gate", False)
         discharged["t_open"] = sim.time
         discharged["last_change"] = sim.time
@@ -245,32 +298,26 @@ def run_silo(raw: dict, out_dir: str, comm=None, overwrite=False) -> dict:
             return True
         return False
 
-    results.append(run_stage(scene, Stage("discharge", discharge_done, silo["discharge_time"], enter=open_gate,
-                                          progress=lambda _: discharged["count"] / max(1, silo["count"]),
-                                          check_interval=200, record_interval=silo["measure_interval"]),
-                             measure, recorder, progress,
-                             lambda m: f"discharged {m['discharged_bodies']} bodies, {m['discharged_mass_kg']:.4g} kg"))
+    if results[-1].reason != "unstable":
+        results.append(P.run(Stage("discharge", discharge_done, silo["discharge_time"], enter=open_gate,
+                                   progress=lambda _: discharged["count"] / max(1, silo["count"]),
+                                   check_interval=200, record_interval=silo["measure_interval"]),
+                             describe=lambda m: f"discharged {m['discharged_bodies']} bodies, "
+                                                f"{m['discharged_mass_kg']:.4g} kg"))
+    rho_bulk = st.get("rho_bulk", math.nan)        # nan: the fill became unstable
     W = flow_rate(times, masses)
     predicted = beverloo(rho_bulk, silo["orifice_diameter"], d, silo["beverloo_C"], silo["beverloo_k"])
-    summary = {"flow_rate_kg_s": W, "beverloo_kg_s": predicted,
-               "relative_difference": (W - predicted) / predicted if predicted > 0 else float("nan"),
-               "bulk_density_kg_m3": rho_bulk, "bulk_density_to_bed_top_kg_m3": rho_top,
-               "solid_density_kg_m3": density,
-               "orifice_over_d": silo["orifice_diameter"] / d, "arched": bool(discharged.get("arched", False)),
-               "discharged_bodies": discharged["count"], "discharged_mass_kg": discharged["mass"],
-               "bodies": silo["count"], "hopper_half_angle_deg": silo.get("hopper_half_angle_deg"),
-               "wall_time_s": time.perf_counter() - t0, "ranks": sim.domain.size,
-               "bodies_per_rank_at_open": None, "stages": [r.__dict__ for r in results],
-               "discharge_curve": {"time_s": times, "mass_kg": masses}}
-    if rank == 0:
-        ensure_dir(out_dir)
-        recorder.write_csv(os.path.join(out_dir, "series.csv"))
-        with open(os.path.join(out_dir, "summary.json"), "w") as fh:
-            json.dump(summary, fh, indent=2)
-        _plot(out_dir, times, masses, W, predicted, summary["arched"])
-        print(f"pardem: silo: W = {W:.4g} kg/s, Beverloo {predicted:.4g} kg/s, "
-              f"{'ARCHED' if summary['arched'] else 'discharging'}; results in {out_dir}")
-    return summary
+    return {"flow_rate_kg_s": W, "beverloo_kg_s": predicted,
+            "relative_difference": (W - predicted) / predicted if predicted > 0 else float("nan"),
+            "bulk_density_kg_m3": rho_bulk, "bulk_density_to_bed_top_kg_m3": st.get("rho_top", math.nan),
+            "bottom_stress_at_open_Pa": st.get("bottom_stress", math.nan),
+            "solid_density_kg_m3": density,
+            "orifice_over_d": silo["orifice_diameter"] / d, "arched": bool(discharged.get("arched", False)),
+            "discharged_bodies": discharged["count"], "discharged_mass_kg": discharged["mass"],
+            "bodies": silo["count"], "hopper_half_angle_deg": silo.get("hopper_half_angle_deg"),
+            "wall_time_s": None, "ranks": sim.domain.size,
+            "bodies_per_rank_at_open": None, "stages": [r.__dict__ for r in results],
+            "discharge_curve": {"time_s": times, "mass_kg": masses}}
 
 
 def _plot(out_dir, times, masses, W, predicted, arched):

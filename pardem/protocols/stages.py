@@ -3,9 +3,11 @@
 A :class:`Stage` has a name, an action run when it starts (move a wall, remove
 the mould, switch periodicity off, ...), an exit condition evaluated every
 ``check_interval`` steps on reduced (rank-independent) measurements, a
-simulated-time budget, and a progress estimate for the ETA. :func:`run_stage`
-advances the simulation, records measurements into a :class:`SeriesRecorder`
-and prints progress on rank 0. A stage that exhausts its budget ends with
+simulated-time budget, a progress estimate for the ETA and a leave action run
+when it ends. :meth:`ProtocolRun.run` advances the simulation, records
+measurements into a :class:`SeriesRecorder`, prints progress on rank 0, and
+checkpoints on SIGTERM/SIGUSR1 so that an interrupted protocol continues
+mid-stage with ``--restart`` (:class:`ProtocolRun`). A stage that exhausts its budget ends with
 ``StageResult.reason == "time budget"`` and a clear message; one whose run
 becomes unstable ends with ``reason == "unstable"`` and the engine's message
 (the simulation must not be continued). Either way the caller keeps the data
@@ -33,6 +35,7 @@ class Stage:
     max_time: float
     enter: Callable[[object], None] | None = None
     progress: Callable[[object], float] | None = None
+    leave: Callable[[object, "StageResult"], None] | None = None     # after the stage ended (not unstable)
     check_interval: int = 200
     record_interval: int = 1000
 
@@ -99,46 +102,213 @@ class StageProgress:
         self.stream.flush()
 
 
-def run_stage(ctx, stage: Stage, measure: Callable[[object], dict], recorder: SeriesRecorder,
-              progress: StageProgress, describe: Callable[[dict], str] = lambda m: "") -> StageResult:
-    """Run one stage on ``ctx.sim`` until its condition holds or its time budget is spent."""
-    sim = ctx.sim
-    if stage.enter is not None:
-        stage.enter(ctx)
-    t0 = sim.time
-    s0 = sim.step_count
-    w0 = time.perf_counter()
-    since_record = stage.record_interval
-    reason = "condition"
-    while True:
-        if since_record >= stage.record_interval:
-            m = measure(ctx)
-            m["stage"] = stage.name
-            recorder.add(m)
-            since_record = 0
-            frac = stage.progress(ctx) if stage.progress else (sim.time - t0) / stage.max_time
-            progress.report(stage.name, sim, sim.step_count - s0, time.perf_counter() - w0,
-                            max(0.0, min(1.0, frac)), describe(m))
-        if stage.done(ctx):
-            break
-        if sim.time - t0 >= stage.max_time:
-            reason = "time budget"
-            break
-        try:
-            sim.run(steps=stage.check_interval, callback_interval=stage.check_interval)
-        except InstabilityError as exc:        # collective: every rank stops here together
-            elapsed = time.perf_counter() - w0
-            return StageResult(stage.name, "unstable", sim.step_count - s0, sim.time - t0, elapsed,
-                               f"stage '{stage.name}' stopped: {exc}")
-        since_record += stage.check_interval
-    m = measure(ctx)
-    m["stage"] = stage.name
-    recorder.add(m)
-    elapsed = time.perf_counter() - w0
-    progress.report(stage.name, sim, sim.step_count - s0, elapsed, 1.0, describe(m) + f" [{reason}]", force=True)
-    msg = "" if reason == "condition" else (f"stage '{stage.name}' ended by its time budget "
-                                           f"({stage.max_time:g} s simulated) before its condition was met")
-    return StageResult(stage.name, reason, sim.step_count - s0, sim.time - t0, elapsed, msg)
+class Interrupted(Exception):
+    """A protocol run stopped on SIGTERM/SIGUSR1 after writing a checkpoint; raised on every rank together.
+
+    ``pardem run`` turns it into exit status 75 (job scripts requeue on it)."""
+
+    def __init__(self, message: str, checkpoint: str):
+        super().__init__(message)
+        self.checkpoint = checkpoint
+
+
+def _params_hash(params) -> str:
+    import hashlib
+    import json
+    return hashlib.sha256(json.dumps(params, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+class ProtocolRun:
+    """The stages of one protocol part, the variables they share, and checkpoints of both (issue 5).
+
+    Rules that make a checkpoint complete: everything the stages share lives in
+    :attr:`state` (JSON values; lists and dicts in it may be shared with the
+    closures, which mutate them in place), and only stage actions (``enter``,
+    ``done``, ``leave``) change the simulation or :attr:`state`; code between two
+    :meth:`run` calls only builds stages. Then a checkpoint written between two
+    chunks of a stage -- the simulation (:func:`~pardem.io.checkpoint.write_checkpoint`,
+    wall motion laws included), :attr:`state`, the recorded series, the results of
+    the finished stages and the running stage's counters -- lets :meth:`restore`
+    continue: :meth:`run` returns the saved results of finished stages without
+    running them, re-enters the interrupted stage without its enter action at
+    the chunk the checkpoint preceded, and the continued run takes exactly the
+    steps of an uninterrupted one (bitwise, like plain restarts).
+
+    Checkpoints are written on SIGTERM/SIGUSR1 (``stop``, one
+    :class:`~pardem.io.checkpoint.StopSignal` per process) -- then every rank raises
+    :class:`Interrupted` -- and, if ``output`` asks, every ``checkpoint_interval``
+    steps or ``checkpoint_minutes`` of wall time, at the next stage check.
+    ``params``: the protocol's table; a checkpoint written with other values is refused.
+    """
+
+    def __init__(self, name: str, scene, run_dir: str, measure: Callable[[object], dict], recorder: SeriesRecorder,
+                 progress: StageProgress, stop, ctx=None, describe: Callable[[dict], str] = lambda m: "",
+                 params=None, output: dict | None = None, hint: str = ""):
+        self.name = name
+        self.scene = scene
+        self.sim = scene.sim
+        self.ctx = scene if ctx is None else ctx
+        self.run_dir = run_dir
+        self.measure = measure
+        self.recorder = recorder
+        self.progress = progress
+        self.describe = describe
+        self.stop = stop
+        self.params = _params_hash(params)
+        self.hint = hint
+        out = output or {}
+        self.ck_every = int(out.get("checkpoint_interval", 0) or 0)
+        self.ck_minutes = float(out.get("checkpoint_minutes", 0.0) or 0.0)
+        self.state: dict = {}
+        self.results: list[dict] = []           # StageResult fields of the finished stages
+        self._index = 0
+        self._resume = None                     # counters of the stage to continue
+        self._wall_before = 0.0
+        self._t0 = time.perf_counter()
+        self._last_ck_step = self.sim.step_count
+        self._last_ck_wall = self._t0
+
+    def elapsed(self) -> float:
+        """Wall time (s) of this protocol part, the time before a restart included."""
+        return self._wall_before + time.perf_counter() - self._t0
+
+    # ------------------------------------------------------------ checkpoints
+    def restore(self, path: str, option: str = "--restart") -> dict:
+        """Continue from a checkpoint of this protocol part (collective); returns its manifest."""
+        from pardem.io.checkpoint import CheckpointError, latest_checkpoint, read_checkpoint, restore_checkpoint
+        ck = latest_checkpoint(path)
+        loaded = read_checkpoint(ck)
+        saved = loaded[1].get("protocol")
+        if saved is None or saved.get("name") != self.name:
+            raise CheckpointError(f"{option} {ck}: not a checkpoint of the {self.name} part of this protocol")
+        if saved["params"] != self.params:
+            raise CheckpointError(f"{option} {ck}: the checkpoint was written with other protocol parameters")
+        manifest = restore_checkpoint(self.scene, ck, option, loaded)
+        self.state = saved["state"]
+        self.results = saved["results"]
+        self.recorder.rows = saved["series"]
+        self._resume = saved["stage"]
+        self._wall_before = float(saved["wall_time_s"])
+        self._last_ck_step = self.sim.step_count
+        return manifest
+
+    def _write(self, k: int, stage: Stage, counters: dict) -> str:
+        from pardem.io.checkpoint import write_checkpoint
+        protocol = {"name": self.name, "params": self.params, "state": self.state, "results": self.results,
+                    "series": self.recorder.rows, "stage": {"index": k, "name": stage.name, **counters},
+                    "wall_time_s": self.elapsed()}
+        path = write_checkpoint(self.scene, self.run_dir, protocol=protocol)
+        self._last_ck_step = self.sim.step_count
+        self._last_ck_wall = time.perf_counter()
+        if self.sim.domain.rank == 0:
+            print(f"pardem: checkpoint {path}", flush=True)
+        return path
+
+    def _poll(self, k: int, stage: Stage, counters: dict):
+        """At a stage check, before the next chunk: checkpoint if signalled or due; raise Interrupted on a signal."""
+        sim = self.sim
+        due = bool(self.ck_every) and sim.step_count - self._last_ck_step >= self.ck_every
+        if self.ck_minutes:
+            due = due or time.perf_counter() - self._last_ck_wall > 60 * self.ck_minutes
+        signalled, due = self.stop.poll(sim.domain, due)
+        if not (signalled or due):
+            return
+        # what the next sim.run does first: after bodies were removed, rebuild and re-evaluate the
+        # forces (without committing history), so the checkpoint holds the state the next step starts from
+        sim.setup()
+        if sim.domain.max(int(sim._needs_rebuild)):
+            return     # a rebuild pending with valid forces (periodicity switched): checkpoint at the next check
+        path = self._write(k, stage, counters)
+        if signalled:
+            msg = (f"received {self.stop.received or 'a signal on another rank'} in stage '{stage.name}'; "
+                   f"checkpoint {path} written{'; ' + self.hint if self.hint else ''}")
+            if sim.domain.rank == 0:
+                print(f"pardem: {msg}", file=sys.stderr, flush=True)
+            raise Interrupted(msg, path)
+
+    # ----------------------------------------------------------------- stages
+    def run(self, stage: Stage, describe: Callable[[dict], str] | None = None) -> StageResult:
+        """Run one stage until its condition holds or its time budget is spent (see the class docstring).
+
+        ``describe``: the progress-line text of a measurement (default: the run's)."""
+        from pardem.io.checkpoint import CheckpointError
+        sim, ctx = self.sim, self.ctx
+        describe = describe or self.describe
+        k = self._index
+        self._index += 1
+        resume = self._resume
+        if resume is not None and k < resume["index"]:
+            return StageResult(**self.results[k])      # finished before the checkpoint
+        if resume is not None:
+            if resume["name"] != stage.name:
+                raise CheckpointError(f"checkpoint: stage {k} is '{resume['name']}' there, '{stage.name}' here "
+                                      f"(another protocol version?)")
+            self._resume = None
+            t0, s0, since_record = resume["t0"], resume["s0"], resume["since_record"]
+            w0 = time.perf_counter() - resume["wall"]
+        else:
+            if stage.enter is not None:
+                stage.enter(ctx)
+            t0, s0, since_record = sim.time, sim.step_count, stage.record_interval
+            w0 = time.perf_counter()
+        checks = resume is None        # a restored stage continues with the chunk its checkpoint preceded
+        reason = "condition"
+        while True:
+            if checks:
+                if since_record >= stage.record_interval:
+                    m = self.measure(ctx)
+                    m["stage"] = stage.name
+                    self.recorder.add(m)
+                    since_record = 0
+                    frac = stage.progress(ctx) if stage.progress else (sim.time - t0) / stage.max_time
+                    self.progress.report(stage.name, sim, sim.step_count - s0, time.perf_counter() - w0,
+                                         max(0.0, min(1.0, frac)), describe(m))
+                if stage.done(ctx):
+                    break
+                if sim.time - t0 >= stage.max_time:
+                    reason = "time budget"
+                    break
+                self._poll(k, stage, {"t0": t0, "s0": s0, "since_record": since_record,
+                                      "wall": time.perf_counter() - w0})
+            checks = True
+            try:
+                sim.run(steps=stage.check_interval, callback_interval=stage.check_interval)
+            except InstabilityError as exc:        # collective: every rank stops here together
+                res = StageResult(stage.name, "unstable", sim.step_count - s0, sim.time - t0,
+                                  time.perf_counter() - w0, f"stage '{stage.name}' stopped: {exc}")
+                self.results.append(res.__dict__)
+                return res
+            since_record += stage.check_interval
+        m = self.measure(ctx)
+        m["stage"] = stage.name
+        self.recorder.add(m)
+        elapsed = time.perf_counter() - w0
+        self.progress.report(stage.name, sim, sim.step_count - s0, elapsed, 1.0,
+                             describe(m) + f" [{reason}]", force=True)
+        msg = "" if reason == "condition" else (f"stage '{stage.name}' ended by its time budget "
+                                               f"({stage.max_time:g} s simulated) before its condition was met")
+        res = StageResult(stage.name, reason, sim.step_count - s0, sim.time - t0, elapsed, msg)
+        if stage.leave is not None:
+            stage.leave(ctx, res)
+        self.results.append(dict(res.__dict__))
+        return res
+
+
+def check_restart_dir(restart: str, out_dir: str):
+    """A protocol run continues in its own directory: ``--restart`` names ``--out`` (or a path inside it)."""
+    from pardem.config import ConfigError
+    r, o = os.path.realpath(restart), os.path.realpath(out_dir)
+    if r != o and not r.startswith(o + os.sep):
+        raise ConfigError(f"--restart {restart}: a protocol run continues in its own directory; "
+                          f"give --restart {out_dir} (the --out directory)")
+
+
+def drop_checkpoints(run_dir: str, rank: int):
+    """Remove the checkpoints of an earlier run in ``run_dir`` (rank 0) when a part starts afresh,
+    so that a later ``--restart`` cannot continue from them."""
+    import shutil
+    if rank == 0 and os.path.isdir(os.path.join(run_dir, "checkpoints")):
+        shutil.rmtree(os.path.join(run_dir, "checkpoints"))
 
 
 def ensure_dir(path: str):

@@ -30,7 +30,8 @@ import numpy as np
 
 from pardem.config import ConfigError, _check_table, _positive, validate
 from pardem.measure import SettleMonitor, coordination_number, kinetic_energy, potential_energy
-from pardem.protocols.stages import SeriesRecorder, Stage, StageProgress, ensure_dir, run_stage
+from pardem.protocols.stages import (ProtocolRun, SeriesRecorder, Stage, StageProgress, check_restart_dir,
+                                     drop_checkpoints, ensure_dir)
 from pardem.walls.walls import ConstantVelocity, Fixed
 
 UNIAXIAL = {
@@ -172,9 +173,25 @@ class UniaxialTest:
         self.i_bottom = self.sim.wall_index("bottom_platen")
         self.area = uni["area"]          # mould cross-section or Lx·Ly of the periodic box (SPEC §5)
         self.density = cfg["materials"][cfg["species"][uni["species"]]["material"]]["density"]
-        self.h0 = None
-        self.first_contact_h = None
-        self.peak = None
+        self.vars = {}                   # the ProtocolRun's state once a part runs (checkpointed)
+
+    @property
+    def h0(self):
+        """Platen height (m) at the start of a compression."""
+        return self.vars.get("h0")
+
+    @h0.setter
+    def h0(self, value):
+        self.vars["h0"] = value
+
+    @property
+    def first_contact_h(self):
+        """Platen height (m) at its first contact with the sample: the strain reference (SPEC §5)."""
+        return self.vars.get("first_contact_h")
+
+    @first_contact_h.setter
+    def first_contact_h(self, value):
+        self.vars["first_contact_h"] = value
 
     # -------------------------------------------------------------- geometry
     def platen_z(self) -> float:
@@ -244,18 +261,34 @@ def _warn_inertial(recorder, stage, rank):
     return worst
 
 
-def run_fill_and_loading(test: UniaxialTest, out_dir: str, recorder: SeriesRecorder, progress: StageProgress):
-    """Fill, settle, confined loading with a checkpoint at every consolidation level."""
+def _hint(out_dir: str) -> str:
+    return f"continue with the same command and --restart {out_dir}"
+
+
+def run_fill_and_loading(test: UniaxialTest, out_dir: str, recorder: SeriesRecorder, progress: StageProgress,
+                         stop, restart=None):
+    """Fill, settle, confined loading with a saved state at every consolidation level.
+
+    ``restart``: a checkpoint of this part (``OUT/checkpoints``) to continue from."""
     from pardem.io.checkpoint import write_checkpoint
     sim, uni = test.sim, test.uni
-    test.scene.insert_due()
-    s = test.cfg["simulation"]
-    sim.set_time_step(dt=s.get("dt"), fraction=s.get("dt_fraction"))
-    sim.setup()
+    P = ProtocolRun("uniaxial fill", test.scene, out_dir, test.measure, recorder, progress, stop, ctx=test,
+                    describe=_describe, params=uni, output=test.cfg["output"], hint=_hint(out_dir))
+    if restart is not None:
+        P.restore(restart)
+    else:
+        test.scene.insert_due()
+        s = test.cfg["simulation"]
+        sim.set_time_step(dt=s.get("dt"), fraction=s.get("dt_fraction"))
+        sim.setup()
+    test.vars = P.state
     interval = uni["measure_interval"]
     settle = SettleMonitor(uni["settle_ke_pe"], window=5, z_tolerance=uni["settle_z_tolerance"],
                            datum=np.zeros(3))
-    start = {}
+    settle.history = P.state.setdefault("settle_history", [])     # shared: appended to in place
+    start = P.state.setdefault("settle_start", {})
+    fill = P.state.setdefault("fill", {})
+    saved = P.state.setdefault("saved", [])
 
     def settled(_):
         ok = settle.update(sim)
@@ -269,24 +302,21 @@ def run_fill_and_loading(test: UniaxialTest, out_dir: str, recorder: SeriesRecor
             return 0.0
         return (math.log10(r0) - math.log10(r)) / max(1e-9, math.log10(r0) - math.log10(uni["settle_ke_pe"]))
 
-    results = [run_stage(test, Stage("fill", settled, uni["settle_max_time"], progress=settle_progress,
-                                     check_interval=200, record_interval=interval),
-                         test.measure, recorder, progress, _describe)]
+    results = [P.run(Stage("fill", settled, uni["settle_max_time"], progress=settle_progress,
+                           check_interval=200, record_interval=interval))]
     if results[0].reason == "unstable":
-        return results, [], float("nan")
-    # bring the top platen down to just above the bed, then compress
-    gap = 0.2 * test.uni["particle_diameter"]
-    sim.wall_shift[test.i_top, 2] = test.bed_top() + gap - sim.walls[test.i_top].point[2]
-    test.h0 = test.platen_z()
-    test.first_contact_h = None
+        return results, [], float("nan"), P.elapsed()
     levels = uni["levels_kPa"]
     v = uni["confined_speed"]
-    fill = {}
 
     def enter(_):
+        # bring the top platen down to just above the bed, then compress
+        gap = 0.2 * test.uni["particle_diameter"]
+        sim.wall_shift[test.i_top, 2] = test.bed_top() + gap - sim.walls[test.i_top].point[2]
+        test.h0 = test.platen_z()
+        test.first_contact_h = None
         test.set_top_motion(ConstantVelocity((0.0, 0.0, -v)))
 
-    saved = []
     for k, level in enumerate(levels):
         def reached(_, level=level):
             if test.first_contact_h is None and test.top_touching():
@@ -299,46 +329,57 @@ def run_fill_and_loading(test: UniaxialTest, out_dir: str, recorder: SeriesRecor
         def prog(_, level=level):
             return test.sigma_top() / 1e3 / level
 
-        res = run_stage(test, Stage(f"confined_{k}", reached, uni["stage_max_time"], enter=enter if k == 0 else None,
-                                    progress=prog, check_interval=50, record_interval=interval),
-                        test.measure, recorder, progress, _describe)
+        def save_level(_, res, k=k, level=level):
+            if res.reason != "condition":
+                return
+            path = write_checkpoint(test.scene, os.path.join(out_dir, "levels", f"level_{k}"), keep=1)
+            saved.append({"level": k, "sigma1_target_kPa": level, "sigma1_kPa": test.sigma_top() / 1e3,
+                          "strain_at_sigma1": test.measure()["strain"], "checkpoint": path,
+                          "h_first_contact": test.first_contact_h})
+
+        res = P.run(Stage(f"confined_{k}", reached, uni["stage_max_time"], enter=enter if k == 0 else None,
+                          progress=prog, leave=save_level, check_interval=50, record_interval=interval))
         results.append(res)
         if res.reason != "condition":
             break
-        path = write_checkpoint(test.scene, os.path.join(out_dir, "levels", f"level_{k}"), keep=1)
-        saved.append({"level": k, "sigma1_target_kPa": level, "sigma1_kPa": test.sigma_top() / 1e3,
-                      "strain_at_sigma1": test.measure()["strain"], "checkpoint": path,
-                      "h_first_contact": test.first_contact_h})
-    return results, saved, fill.get("porosity", float("nan"))
+    return results, saved, fill.get("porosity", float("nan")), P.elapsed()
 
 
-def run_level(cfg, uni, comm, out_dir: str, level: dict, progress: StageProgress) -> dict:
-    """Unloading, demoulding, relaxation and unconfined compression of one level, from its checkpoint."""
-    from pardem.io.checkpoint import read_checkpoint
+def run_level(cfg, uni, comm, out_dir: str, level: dict, progress: StageProgress, stop, restart=None) -> dict:
+    """Unloading, demoulding, relaxation and unconfined compression of one level, from its saved state.
+
+    ``restart``: a checkpoint of this level's part (``OUT/level_K/checkpoints``) to continue from."""
+    from pardem.io.checkpoint import restore_checkpoint
     test = UniaxialTest(cfg, uni, comm)
     sim = test.sim
-    parts, manifest = read_checkpoint(level["checkpoint"])
-    sim.restore_state(parts, manifest["scalars"])
-    test.scene.restore_state(manifest["scene"])
-    test.first_contact_h = level["h_first_contact"]
+    k = level["level"]
     recorder = SeriesRecorder()
+    ldir = os.path.join(out_dir, f"level_{k}")
+    P = ProtocolRun(f"uniaxial level {k}", test.scene, ldir, test.measure, recorder, progress, stop, ctx=test,
+                    describe=_describe, params=uni, output=cfg["output"], hint=_hint(out_dir))
+    if restart is not None:
+        P.restore(restart)
+    else:
+        restore_checkpoint(test.scene, level["checkpoint"], f"level {k}: saved state")
+    test.vars = P.state
+    test.vars.setdefault("first_contact_h", level["h_first_contact"])
     interval = uni["measure_interval"]
     v = uni["confined_speed"]
-    k = level["level"]
+    st = P.state
+    peak = st.setdefault("peak", {"sigma": 0.0})
 
     def left(_):
         return test.top_touching() == 0 and test.sigma_top() <= 1e-3 * level["sigma1_kPa"] * 1e3
 
-    results = [run_stage(test, Stage("unloading", left, uni["stage_max_time"],
-                                     enter=lambda _: test.set_top_motion(ConstantVelocity((0.0, 0.0, v))),
-                                     progress=lambda _: 1 - test.sigma_top() / 1e3 / level["sigma1_kPa"],
-                                     check_interval=50, record_interval=interval),
-                         test.measure, recorder, progress, _describe)]
+    def after_unloading(_, res):
+        st["after"] = test.measure()
+
+    results = [P.run(Stage("unloading", left, uni["stage_max_time"],
+                           enter=lambda _: test.set_top_motion(ConstantVelocity((0.0, 0.0, v))),
+                           progress=lambda _: 1 - test.sigma_top() / 1e3 / level["sigma1_kPa"],
+                           leave=after_unloading, check_interval=50, record_interval=interval))]
     if results[-1].reason == "unstable":
         return _level_result_unstable(k, level, results, recorder, out_dir, sim)
-    after = test.measure()
-    residual_strain = after["strain"]
-    t_relax = {}
 
     def relax_enter(_):
         test.set_top_motion(Fixed())
@@ -348,19 +389,20 @@ def run_level(cfg, uni, comm, out_dir: str, level: dict, progress: StageProgress
         else:
             sim.set_periodic(0, False)                   # the periodic box loses its lateral support
             sim.set_periodic(1, False)
-        t_relax["t0"] = sim.time
+        st["t_relax"] = sim.time
 
-    results.append(run_stage(test, Stage("relax", lambda _: sim.time - t_relax["t0"] >= uni["relax_time"],
-                                         uni["relax_time"] * 1.01 + 1e-12, enter=relax_enter,
-                                         progress=lambda _: (sim.time - t_relax["t0"]) / uni["relax_time"],
-                                         check_interval=200, record_interval=interval),
-                             test.measure, recorder, progress, _describe))
+    results.append(P.run(Stage("relax", lambda _: sim.time - st["t_relax"] >= uni["relax_time"],
+                               uni["relax_time"] * 1.01 + 1e-12, enter=relax_enter,
+                               progress=lambda _: (sim.time - st["t_relax"]) / uni["relax_time"],
+                               check_interval=200, record_interval=interval)))
     if results[-1].reason == "unstable":
         return _level_result_unstable(k, level, results, recorder, out_dir, sim)
-    # unconfined: strain counted from first contact of the platen with the free sample
-    test.first_contact_h = None
-    test.h0 = test.platen_z()
-    peak = {"sigma": 0.0}
+
+    def unconfined_enter(_):
+        # strain counted from first contact of the platen with the free sample
+        test.first_contact_h = None
+        test.h0 = test.platen_z()
+        test.set_top_motion(ConstantVelocity((0.0, 0.0, -uni["unconfined_speed"])))
 
     def past_peak(_):
         if test.first_contact_h is None:
@@ -376,15 +418,13 @@ def run_level(cfg, uni, comm, out_dir: str, level: dict, progress: StageProgress
         return (peak["sigma"] > 0 and m["sigma_top_kPa"] < (1 - uni["peak_drop"]) * peak["sigma"]
                 and m["strain"] > peak["strain"] + 0.005)
 
-    results.append(run_stage(test, Stage("unconfined", past_peak, uni["stage_max_time"],
-                                         enter=lambda _: test.set_top_motion(
-                                             ConstantVelocity((0.0, 0.0, -uni["unconfined_speed"]))),
-                                         progress=lambda _: (test.measure()["strain"] / uni["unconfined_max_strain"]
-                                                             if test.first_contact_h else 0.0),
-                                         check_interval=100, record_interval=max(1, interval // 2)),
-                             test.measure, recorder, progress, _describe))
+    results.append(P.run(Stage("unconfined", past_peak, uni["stage_max_time"], enter=unconfined_enter,
+                               progress=lambda _: (test.measure()["strain"] / uni["unconfined_max_strain"]
+                                                   if test.first_contact_h else 0.0),
+                               check_interval=100, record_interval=max(1, interval // 2))))
     d = uni["particle_diameter"]
-    eta_c = after["porosity"]
+    eta_c = st["after"]["porosity"]
+    residual_strain = st["after"]["strain"]
     f_at = peak.get("f_at", 0.0)
     result = {
         "level": k, "sigma1_target_kPa": level["sigma1_target_kPa"], "sigma1_kPa": level["sigma1_kPa"],
@@ -399,7 +439,6 @@ def run_level(cfg, uni, comm, out_dir: str, level: dict, progress: StageProgress
         "messages": [r.message for r in results if r.message],
     }
     if sim.domain.rank == 0:
-        ldir = os.path.join(out_dir, f"level_{k}")
         ensure_dir(ldir)
         recorder.write_csv(os.path.join(ldir, "series.csv"))
         with open(os.path.join(ldir, "result.json"), "w") as fh:
@@ -456,15 +495,33 @@ def collect(out_dirs, plot=True, measured=None) -> dict:
     return out
 
 
-def run_uniaxial(raw: dict, out_dir: str, comm=None, level=None, fill_only=False, overwrite=False) -> dict:
-    """``pardem run PRESET``: the whole flow function, or only the fill (``fill_only``) or one level."""
+def run_uniaxial(raw: dict, out_dir: str, comm=None, level=None, fill_only=False, overwrite=False,
+                 restart=None) -> dict:
+    """``pardem run PRESET``: the whole flow function, or only the fill (``fill_only``) or one level.
+
+    On SIGTERM/SIGUSR1 the running stage checkpoints and every rank raises
+    :class:`~pardem.protocols.stages.Interrupted`. ``restart`` (the run directory,
+    ``out_dir``) continues what is unfinished: a finished fill (``fill.json``) or
+    level (``level_K/result.json``) is kept, an interrupted one continues from its
+    checkpoint (``checkpoints/`` and ``level_K/checkpoints/``), the rest runs."""
+    from pardem.io.checkpoint import CheckpointError, StopSignal, find_checkpoint
     cfg, uni = expand(raw)
     rank = comm.rank if comm is not None else 0
     size = comm.size if comm is not None else 1
     progress = StageProgress(enabled=(rank == 0))
     t0 = time.perf_counter()
     summary_path = os.path.join(out_dir, "summary.json")
-    if level is None and os.path.exists(summary_path) and not overwrite:
+    fill_path = os.path.join(out_dir, "fill.json")
+    if restart is not None:
+        check_restart_dir(restart, out_dir)
+        if level is None and os.path.exists(summary_path):
+            raise ConfigError(f"--restart {restart}: the run in {out_dir} is finished (summary.json)")
+        part = os.path.join(out_dir, f"level_{level}") if level is not None else out_dir
+        done = os.path.join(part, "result.json") if level is not None else fill_path
+        if not os.path.exists(done) and find_checkpoint(part) is None:
+            raise CheckpointError(f"--restart {restart}: no checkpoint of the "
+                                  f"{'fill' if level is None else f'level {level}'} in {part} to continue from")
+    elif level is None and os.path.exists(summary_path) and not overwrite:
         raise ConfigError(f"--out {out_dir}: already holds a run (summary.json); use --overwrite or a new directory")
     if rank == 0:
         ensure_dir(out_dir)
@@ -472,39 +529,48 @@ def run_uniaxial(raw: dict, out_dir: str, comm=None, level=None, fill_only=False
         with open(os.path.join(out_dir, "config.resolved.toml"), "w") as fh:
             fh.write(to_toml(cfg) + "\n[uniaxial]\n" + "\n".join(
                 f"{k} = {json.dumps(v)}" for k, v in uni.items()) + "\n")
-    fill_path = os.path.join(out_dir, "fill.json")
-    if level is None:
-        test = UniaxialTest(cfg, uni, comm)
-        recorder = SeriesRecorder()
-        results, saved, fill_porosity = run_fill_and_loading(test, out_dir, recorder, progress)
-        fill = {"levels": uni["levels_kPa"], "saved": saved, "fill_porosity": fill_porosity,
-                "stages": [r.__dict__ for r in results], "ranks": size, "dt_s": test.sim.dt,
-                "dt_fraction_of_tc": test.sim.dt_fraction, "bodies": int(test.sim.domain.sum(test.sim.n_bodies)),
-                "wall_time_s": time.perf_counter() - t0,
-                "messages": [r.message for r in results if r.message]}
-        if len(saved) < len(uni["levels_kPa"]) and rank == 0:
-            missed = uni["levels_kPa"][len(saved):]
-            print(f"pardem: warning: confined loading did not reach {missed} kPa "
-                  f"({results[-1].message or 'platen stopped'}); those levels are skipped", file=sys.stderr)
-        if rank == 0:
-            recorder.write_csv(os.path.join(out_dir, "loading_series.csv"))
-            with open(fill_path, "w") as fh:
-                json.dump(fill, fh, indent=2)
-        if fill_only:
-            return fill
-        todo = saved
-    else:
-        if not os.path.exists(fill_path):
-            raise ConfigError(f"--level {level}: {out_dir} holds no fill; run the fill first "
-                              f"(pardem run PRESET --out {out_dir} --fill-only)")
-        with open(fill_path) as fh:
-            fill = json.load(fh)
-        todo = [s for s in fill["saved"] if s["level"] == level]
-        if not todo:
-            raise ConfigError(f"--level {level}: no saved state for that level in {out_dir} "
-                              f"(levels saved: {[s['level'] for s in fill['saved']]})")
-    for lv in todo:
-        run_level(cfg, uni, comm, out_dir, lv, progress)
+    stop = StopSignal()
+    try:
+        if level is None and (restart is None or not os.path.exists(fill_path)):
+            test = UniaxialTest(cfg, uni, comm)
+            recorder = SeriesRecorder()
+            ck = _part_restart(out_dir, restart, rank)
+            results, saved, fill_porosity, wall = run_fill_and_loading(test, out_dir, recorder, progress, stop, ck)
+            fill = {"levels": uni["levels_kPa"], "saved": saved, "fill_porosity": fill_porosity,
+                    "stages": [r.__dict__ for r in results], "ranks": size, "dt_s": test.sim.dt,
+                    "dt_fraction_of_tc": test.sim.dt_fraction,
+                    "bodies": int(test.sim.domain.sum(test.sim.n_bodies)), "wall_time_s": wall,
+                    "messages": [r.message for r in results if r.message]}
+            if len(saved) < len(uni["levels_kPa"]) and rank == 0:
+                missed = uni["levels_kPa"][len(saved):]
+                print(f"pardem: warning: confined loading did not reach {missed} kPa "
+                      f"({results[-1].message or 'platen stopped'}); those levels are skipped", file=sys.stderr)
+            if rank == 0:
+                recorder.write_csv(os.path.join(out_dir, "loading_series.csv"))
+                with open(fill_path, "w") as fh:
+                    json.dump(fill, fh, indent=2)
+            if fill_only:
+                return fill
+            todo = saved
+        else:
+            if not os.path.exists(fill_path):
+                raise ConfigError(f"--level {level}: {out_dir} holds no fill; run the fill first "
+                                  f"(pardem run PRESET --out {out_dir} --fill-only)")
+            with open(fill_path) as fh:
+                fill = json.load(fh)
+            if fill_only:
+                return fill
+            todo = fill["saved"] if level is None else [s for s in fill["saved"] if s["level"] == level]
+            if not todo and level is not None:
+                raise ConfigError(f"--level {level}: no saved state for that level in {out_dir} "
+                                  f"(levels saved: {[s['level'] for s in fill['saved']]})")
+        for lv in todo:
+            ldir = os.path.join(out_dir, f"level_{lv['level']}")
+            if restart is not None and os.path.exists(os.path.join(ldir, "result.json")):
+                continue                               # finished before the interruption
+            run_level(cfg, uni, comm, out_dir, lv, progress, stop, _part_restart(ldir, restart, rank))
+    finally:
+        stop.restore()
     if level is not None:
         return {"level": level}
     out = collect([out_dir], plot=(rank == 0), measured=uni.get("measured_data")) if rank == 0 else {}
@@ -519,3 +585,12 @@ def run_uniaxial(raw: dict, out_dir: str, comm=None, level=None, fill_only=False
         with open(summary_path, "w") as fh:
             json.dump(summary, fh, indent=2)
     return summary
+
+
+def _part_restart(part_dir: str, restart, rank: int):
+    """The checkpoint a protocol part continues from (None: it starts afresh, dropping stale checkpoints)."""
+    from pardem.io.checkpoint import find_checkpoint
+    ck = find_checkpoint(part_dir) if restart is not None else None
+    if ck is None:
+        drop_checkpoints(part_dir, rank)
+    return ck

@@ -1,0 +1,110 @@
+"""Protocols interrupted by SIGUSR1 mid-stage continue with --restart to the uninterrupted result, bitwise.
+
+The signal is sent by the process to itself once the simulation has passed given
+steps (a wrapper around Simulation.run), so the interruption points are exact:
+a uniaxial run is stopped in confined loading and again in the unconfined
+compression of its level; a silo in its fill and again during discharge (bodies
+being removed). Each stop exits with status 75 and a message naming the signal
+and --restart; the finished runs' results, series and stage counters equal the
+uninterrupted run's exactly (wall times aside).
+"""
+import json
+import os
+import signal
+from pathlib import Path
+
+import pytest
+
+from pardem import cli
+from pardem.engine import Simulation
+
+ROOT = Path(__file__).resolve().parents[1]
+UNIAXIAL = str(ROOT / "tests" / "data" / "uniaxial_tiny.toml")
+SILO = str(ROOT / "tests" / "data" / "silo_tiny.toml")
+ONE_LEVEL = ["--set", "uniaxial.levels_kPa=[4.0]"]
+SHORT_SILO = ["--set", "silo.discharge_time=0.25"]
+
+
+@pytest.fixture
+def signal_after(monkeypatch):
+    """signal_after(n1, n2, ...): SIGUSR1 to this process once the step count has passed n1, then n2, ..."""
+    pending = []
+    original = Simulation.run
+
+    def run(self, *args, **kwargs):
+        out = original(self, *args, **kwargs)
+        if pending and self.step_count >= pending[0]:
+            pending.pop(0)
+            os.kill(os.getpid(), signal.SIGUSR1)
+        return out
+
+    monkeypatch.setattr(Simulation, "run", run)
+
+    def arm(*steps):
+        pending[:] = sorted(steps)
+        return pending
+    return arm
+
+
+def _strip(x):
+    """Results without wall times and paths (they differ between runs by nature)."""
+    if isinstance(x, dict):
+        return {k: _strip(v) for k, v in x.items() if k not in ("wall_time", "wall_time_s", "checkpoint")}
+    if isinstance(x, list):
+        return [_strip(v) for v in x]
+    return x
+
+
+def _json(path):
+    return _strip(json.loads(Path(path).read_text()))
+
+
+def _interrupted(capsys, argv):
+    assert cli.main(argv) == 75
+    err = capsys.readouterr().err
+    assert "received SIGUSR1" in err and "--restart" in err, err
+    return err
+
+
+def test_uniaxial_interrupted_twice_continues_bitwise(tmp_path, capsys, signal_after):
+    a, b = tmp_path / "A", tmp_path / "B"
+    assert cli.main(["run", UNIAXIAL, "--out", str(a), *ONE_LEVEL]) == 0
+    # fill 7 800 steps, confined_0 to ~30 900, level 0: unloading, relax, unconfined from ~35 000
+    left = signal_after(12000, 40000)
+    err = _interrupted(capsys, ["run", UNIAXIAL, "--out", str(b), *ONE_LEVEL])
+    assert "stage 'confined_0'" in err and len(left) == 1
+    assert not (b / "fill.json").exists() and (b / "checkpoints").is_dir()
+    err = _interrupted(capsys, ["run", UNIAXIAL, "--out", str(b), *ONE_LEVEL, "--restart", str(b)])
+    assert "stage 'unconfined'" in err and not left
+    assert (b / "fill.json").exists() and (b / "level_0" / "checkpoints").is_dir()
+    assert cli.main(["run", UNIAXIAL, "--out", str(b), *ONE_LEVEL, "--restart", str(b)]) == 0
+    for f in ("fill.json", "level_0/result.json", "summary.json"):
+        assert _json(b / f) == _json(a / f), f
+    for f in ("loading_series.csv", "level_0/series.csv"):
+        assert (b / f).read_text() == (a / f).read_text(), f
+    assert _json(a / "level_0/result.json")["sigma_u_kPa"] > 0
+
+
+def test_silo_interrupted_in_fill_and_discharge_continues_bitwise(tmp_path, capsys, signal_after):
+    a, b = tmp_path / "A", tmp_path / "B"
+    assert cli.main(["run", SILO, "--out", str(a), *SHORT_SILO]) == 0
+    left = signal_after(3000, 15000)          # fill ends at step 8 000
+    err = _interrupted(capsys, ["run", SILO, "--out", str(b), *SHORT_SILO])
+    assert "stage 'fill'" in err and len(left) == 1
+    err = _interrupted(capsys, ["run", SILO, "--out", str(b), *SHORT_SILO, "--restart", str(b)])
+    assert "stage 'discharge'" in err and not left
+    assert cli.main(["run", SILO, "--out", str(b), *SHORT_SILO, "--restart", str(b)]) == 0
+    sa, sb = _json(a / "summary.json"), _json(b / "summary.json")
+    assert sa["discharged_bodies"] > 20
+    assert sb == sa
+    assert (b / "series.csv").read_text() == (a / "series.csv").read_text()
+
+
+def test_protocol_restart_refusals(tmp_path, capsys):
+    out = tmp_path / "none"
+    assert cli.main(["run", SILO, "--out", str(out), "--restart", str(out)]) == 2
+    assert "no checkpoint" in capsys.readouterr().err
+    assert cli.main(["run", SILO, "--out", str(out), "--restart", str(tmp_path)]) == 2
+    assert "its own directory" in capsys.readouterr().err
+    assert cli.main(["run", UNIAXIAL, "--out", str(out), "--restart", str(out)]) == 2
+    assert "no checkpoint of the fill" in capsys.readouterr().err
