@@ -108,3 +108,26 @@ def test_protocol_restart_refusals(tmp_path, capsys):
     assert "its own directory" in capsys.readouterr().err
     assert cli.main(["run", UNIAXIAL, "--out", str(out), "--restart", str(out)]) == 2
     assert "no checkpoint of the fill" in capsys.readouterr().err
+
+
+FAST_SILO = ["--set", "silo.settle_max_time=0.05", "--set", "silo.discharge_time=0.06"]
+
+
+@pytest.mark.mpi(n=2, timeout=600)
+def test_signal_on_one_rank_stops_all_ranks_and_continues_bitwise(mpi_tmp_path, capsys, signal_after):
+    """2 ranks: SIGUSR1 reaches rank 1 only; both ranks checkpoint and exit 75; the restart equals run A."""
+    import mpi_helper as mh
+    a, b = mpi_tmp_path / "A", mpi_tmp_path / "B"
+    assert cli.main(["run", SILO, "--out", str(a), *FAST_SILO]) == 0
+    if mh.world_rank() == 1:
+        signal_after(1500)
+    assert cli.main(["run", SILO, "--out", str(b), *FAST_SILO]) == 75
+    err = capsys.readouterr().err
+    if mh.world_rank() == 0:
+        assert "received a signal on another rank in stage 'fill'" in err, err
+    assert cli.main(["run", SILO, "--out", str(b), *FAST_SILO, "--restart", str(b)]) == 0
+    if mh.world_rank() != 0:
+        return                               # rank 0 writes the results (the other may return first)
+    sa, sb = _json(a / "summary.json"), _json(b / "summary.json")
+    assert sb == sa and sa["ranks"] == 2
+    assert (b / "series.csv").read_text() == (a / "series.csv").read_text()
