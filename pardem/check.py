@@ -6,9 +6,16 @@ below, the particle count, for protocol presets the inertial number
 I = γ̇ d / √(P/ρ) each loading stage will reach, and the expected wall time on
 this machine from a short timed run of the actual scene.
 
-Guidance (SPEC §3 and experiments/stability): Δt ≤ 0.3 T_c keeps results
-unchanged (the default is 0.1); above 0.5 T_c pardem warns; 0.7 T_c is
-unstable. Quasi-static loading needs I < 1e-3.
+Guidance, measured in experiments/stability/README.md (SPEC §3): Δt ≤ 0.3 T_c keeps results
+unchanged (the default is 0.1); 0.4 T_c stays within the sample-to-sample scatter; at 0.5 T_c a
+paired-sphere uniaxial sample collapses (porosity −0.09, σ_u −90 %) without any instability
+being detected, 0.6–0.7 T_c fills never settle, and the engine's overlap check stops the run only
+at 0.9 T_c. Hence "risky" above DT_SAFE and "too large" above DT_WARN = 0.4.
+
+Inertial numbers are estimated the way the uniaxial protocol measures them for its warning: the
+largest I = γ̇ d / √(P/ρ) of a stage over the rows whose stress exceeds 5 % of the stage's peak,
+with γ̇ = v/H and H the sample height (solid volume over the cross-section and an assumed
+porosity). Quasi-static needs I < 1e-3.
 """
 from __future__ import annotations
 
@@ -16,8 +23,16 @@ import math
 import time
 
 DT_SAFE = 0.3
-DT_WARN = 0.5
+DT_WARN = 0.4
 INERTIAL_LIMIT = 1e-3
+# what the uniaxial protocol's inertial-number warning looks at: rows above 5 % of the stage's peak stress
+STRESS_FLOOR = 0.05
+# assumed before a run to turn speeds into strain rates and to guess the unconfined peak; measured on
+# tests/data/uniaxial_tiny.toml at 8 kPa: porosity 0.60 at the platen's first contact (H = 11.3 mm),
+# 0.53 after unloading (H = 9.5 mm), σ_u/σ1 = 0.24; limestone 16 and 36 kPa: σ_u/σ1 = 0.14, 0.09
+POROSITY_CONFINED = 0.6
+POROSITY_UNCONFINED = 0.5
+SIGMA_U_RATIO = 0.2
 
 
 def _verdict_dt(frac: float) -> str:
@@ -25,7 +40,8 @@ def _verdict_dt(frac: float) -> str:
         return "ok"
     if frac <= DT_WARN:
         return f"risky: above {DT_SAFE} T_c results start to change"
-    return f"too large: above {DT_WARN} T_c expect inaccurate or unstable runs (0.7 T_c is unstable)"
+    return (f"too large: above {DT_WARN} T_c expect wrong results (paired spheres collapse at 0.5 T_c "
+            f"without any instability being detected; the overlap check fires only near 0.9 T_c)")
 
 
 def inertial_number(speed, height, d, stress, density) -> float:
@@ -60,15 +76,18 @@ def check(raw: dict, timing_steps: int = 300) -> dict:
     if protocol == "uniaxial":
         d = proto["particle_diameter"]
         rho = cfg["materials"][cfg["species"][proto["species"]]["material"]]["density"]
-        h = proto["fill_height"] * 0.6
-        for name, speed, stress in (("confined", proto["confined_speed"], min(proto["levels_kPa"]) * 1e3),
-                                    ("unconfined", proto["unconfined_speed"], 0.5 * min(proto["levels_kPa"]) * 1e3)):
-            i = inertial_number(speed, h, d, stress, rho)
-            report["stages"].append({"stage": name, "strain_rate_1_s": speed / h, "inertial_number": i,
-                                     "quasi_static": i < INERTIAL_LIMIT})
-        steps = (proto["settle_max_time"] + 0.25 * h / proto["confined_speed"]
-                 + len(proto["levels_kPa"]) * (proto["relax_time"] + 0.05 * h / proto["confined_speed"]
-                                               + proto["unconfined_max_strain"] * h / proto["unconfined_speed"])) / dt
+        solid_height = float(sim.body_volume[: sim.n_bodies].mean()) * n / proto["area"]
+        h_c, h_u = solid_height / (1 - POROSITY_CONFINED), solid_height / (1 - POROSITY_UNCONFINED)
+        sigma1 = min(proto["levels_kPa"]) * 1e3
+        for name, speed, h, peak in (("confined", proto["confined_speed"], h_c, sigma1),
+                                     ("unconfined", proto["unconfined_speed"], h_u, SIGMA_U_RATIO * sigma1)):
+            i = inertial_number(speed, h, d, STRESS_FLOOR * peak, rho)
+            report["stages"].append({"stage": name, "strain_rate_1_s": speed / h, "sample_height_m": h,
+                                     "inertial_number": i, "inertial_number_at_peak": inertial_number(
+                                         speed, h, d, peak, rho), "quasi_static": i < INERTIAL_LIMIT})
+        steps = (proto["settle_max_time"] + 0.25 * h_c / proto["confined_speed"]
+                 + len(proto["levels_kPa"]) * (proto["relax_time"] + 0.05 * h_c / proto["confined_speed"]
+                                               + proto["unconfined_max_strain"] * h_u / proto["unconfined_speed"])) / dt
     elif protocol == "silo":
         steps = (proto["settle_max_time"] + proto["discharge_time"]) / dt
     else:
@@ -88,8 +107,10 @@ def format_report(r: dict) -> str:
              f"critical time step T_c = {r['critical_time_step_s']:.4g} s",
              f"time step dt = {r['dt_s']:.4g} s = {r['dt_fraction_of_tc']:.3f} T_c: {r['dt_verdict']}"]
     for st in r["stages"]:
-        lines.append(f"stage {st['stage']}: strain rate {st['strain_rate_1_s']:.3g} 1/s, inertial number "
-                     f"{st['inertial_number']:.2e} ({'quasi-static' if st['quasi_static'] else 'NOT quasi-static: I > 1e-3'})")
+        lines.append(f"stage {st['stage']}: strain rate {st['strain_rate_1_s']:.3g} 1/s, largest inertial number "
+                     f"{st['inertial_number']:.2e} (at {STRESS_FLOOR:.0%} of the stage's peak stress; "
+                     f"{st['inertial_number_at_peak']:.2e} at the peak): "
+                     f"{'quasi-static' if st['quasi_static'] else f'NOT quasi-static (> {INERTIAL_LIMIT:g}): lower the platen speed'}")
     lines.append(f"estimated steps: {r['estimated_steps']:,}; measured {r['measured_steps_per_s']:,.0f} steps/s "
                  f"on this machine (1 rank, current scene) -> about {r['estimated_wall_time_s'] / 60:.1f} min")
     return "\n".join(lines)

@@ -216,20 +216,27 @@ def speed_accuracy(path: Path, rows: list[dict], label_key: str, label_fmt: str,
     axes = np.atleast_1d(axes)
     for ax, (key, name) in zip(axes, errors):
         ok = [r for r in rows if r["status"] == "completed" and np.isfinite(r.get(key, np.nan))]
-        ax.plot([r["wall_time_s"] for r in ok], [max(r[key], 1e-5) for r in ok], "o-")
+        refs = [r for r in ok if r[key] == 0.0]             # the reference itself: a vertical marker
+        ok = [r for r in ok if r[key] > 0.0]
+        ax.plot([r["wall_time_s"] for r in ok], [r[key] for r in ok], "o-")
         for r in ok:
-            ax.annotate(label_fmt.format(r[label_key]), (r["wall_time_s"], max(r[key], 1e-5)), fontsize=8,
+            ax.annotate(label_fmt.format(r[label_key]), (r["wall_time_s"], r[key]), fontsize=8,
                         xytext=(3, 3), textcoords="offset points")
+        for r in refs:
+            ax.axvline(r["wall_time_s"], color="k", ls=":", lw=1)
+            ax.annotate("reference " + label_fmt.format(r[label_key]), (r["wall_time_s"], 0.5), fontsize=7,
+                        xycoords=("data", "axes fraction"), rotation=90, xytext=(-9, 0), textcoords="offset points")
         bad = [r for r in rows if r["status"] != "completed"]
         ymax = max([r[key] for r in ok] + [1e-3]) * 2
-        for r in bad:
+        for k, r in enumerate(bad):
             ax.plot(r["wall_time_s"], ymax, "rx")
             ax.annotate(label_fmt.format(r[label_key]) + f" {r['status']}", (r["wall_time_s"], ymax),
-                        fontsize=7, color="r", xytext=(3, -10), textcoords="offset points")
+                        fontsize=7, color="r", xytext=(3, -9 - 9 * k), textcoords="offset points")
         if floors and key in floors and np.isfinite(floors[key]):
             ax.axhline(floors[key], ls="--", color="0.5", lw=1)
-            ax.annotate("another fill of the reference", (ax.get_xlim()[0], floors[key]), fontsize=7,
-                        color="0.4", xytext=(2, 2), textcoords="offset points")
+            ax.annotate("scatter: another fill of the reference", (0.02, floors[key]), fontsize=7, color="0.4",
+                        xycoords=("axes fraction", "data"), xytext=(0, 2), textcoords="offset points")
+        ax.set_xscale("log")
         ax.set_xlabel("wall time (s, 1 rank)")
         ax.set_ylabel(f"error of {name}" + (f" vs {ref_label}" if ref_label else ""))
         ax.set_yscale("log")

@@ -58,20 +58,29 @@ def build(n, shape):
 
 
 def stable(parts, scalars, n, shape, fraction, steps):
+    """(stable, message, KE/PE at the end, largest overlap / radius seen) of ``steps`` steps at f·T_c."""
+    from pardem.contact.forces import STAT_MAX_OVERLAP_RATIO
     from pardem.engine import InstabilityError
+    from pardem.measure import kinetic_energy, potential_energy
     sim = build(n, shape)
     sim.restore_state(copy.deepcopy(parts), copy.deepcopy(scalars))
     sim.dt = fraction * sim.critical_time_step()
     sim.dt_fraction = fraction
+    worst = [0.0]
+
+    def watch(s):
+        worst[0] = max(worst[0], float(s._stats[STAT_MAX_OVERLAP_RATIO]))
+
     try:
-        sim.run(steps=steps, callback_interval=200)
-        return True, ""
+        sim.run(steps=steps, callback=watch, callback_interval=100)
+        ok, msg = True, ""
     except InstabilityError as exc:
-        return False, str(exc)
+        ok, msg = False, str(exc)
+    return ok, msg, kinetic_energy(sim) / potential_energy(sim), worst[0]
 
 
 def bisect(shape, args, cache):
-    from pardem.measure import coordination_number
+    from pardem.measure import coordination_number, kinetic_energy, potential_energy
     key = f"{shape}_{args.bodies}_{args.steps}"
     entry = cache.setdefault(key, {"tested": {}})
     sim = build(args.bodies, shape)
@@ -84,14 +93,26 @@ def bisect(shape, args, cache):
     entry["T_c_s"] = sim.critical_time_step()
     arrays, scalars = sim.checkpoint_state()
     parts = [dict(arrays)]
+    entry["ke_pe_settled"] = kinetic_energy(sim) / potential_energy(sim)
+
+    def trial(f):
+        t = entry["tested"].get(f"{f}")
+        if t is None or "ke_pe_end" not in t:
+            ok, msg, ke_pe, ov = stable(parts, scalars, args.bodies, shape, f, args.steps)
+            t = entry["tested"][f"{f}"] = {"stable": ok, "message": msg, "ke_pe_end": ke_pe, "max_overlap_ratio": ov}
+        return t
+
+    for f in (float(x) for x in args.probe.split(",") if x):   # fixed probes: how quiet is "stable"?
+        t = trial(f)
+        print(f"{shape}: dt = {f:.4f} T_c: {'stable' if t['stable'] else 'UNSTABLE'}  KE/PE after "
+              f"{args.steps} steps {t['ke_pe_end']:.3g}  max overlap {t['max_overlap_ratio']:.3g} R", flush=True)
     lo, hi, msg_hi = 0.1, 2.0, ""
     for _ in range(args.iterations):
         mid = round(0.5 * (lo + hi), 6)
-        if f"{mid}" not in entry["tested"]:
-            ok, msg = stable(parts, scalars, args.bodies, shape, mid, args.steps)
-            entry["tested"][f"{mid}"] = {"stable": ok, "message": msg}
-        ok, msg = entry["tested"][f"{mid}"]["stable"], entry["tested"][f"{mid}"]["message"]
-        print(f"{shape}: dt = {mid:.4f} T_c: {'stable' if ok else 'UNSTABLE: ' + msg}", flush=True)
+        t = trial(mid)
+        ok, msg = t["stable"], t["message"]
+        print(f"{shape}: dt = {mid:.4f} T_c: {'stable' if ok else 'UNSTABLE: ' + msg}  KE/PE after "
+              f"{args.steps} steps {t['ke_pe_end']:.3g}  max overlap {t['max_overlap_ratio']:.3g} R", flush=True)
         if ok:
             lo = mid
         else:
@@ -107,6 +128,7 @@ def main(argv=None):
     ap.add_argument("--settle", type=float, default=0.12, help="settling time (s) at 0.1 T_c")
     ap.add_argument("--shapes", default="paired,sphere")
     ap.add_argument("--iterations", type=int, default=7)
+    ap.add_argument("--probe", default="0.1,0.3,0.5,0.7,1.0", help="fractions always tried besides the bisection")
     ap.add_argument("--out", default=str(ROOT / "runs" / "stability" / "critical_dt"))
     args = ap.parse_args(argv)
     out = Path(args.out)
@@ -122,17 +144,21 @@ def main(argv=None):
               f"Z = {e['Z']:.2f}); first unstable {e['first_unstable']:.3f} T_c; single contact 1.41-2.0 T_c; "
               f"dense-packing estimate 0.221 T_c; message at failure: {e['message']}")
     with open(out / "critical_dt.csv", "w") as fh:
-        fh.write("shape,bodies,steps,fraction_of_tc,stable,message\n")
+        fh.write("shape,bodies,steps,fraction_of_tc,stable,ke_pe_end,max_overlap_ratio,message\n")
         for shape, e in results.items():
             for f, t in sorted(e["tested"].items(), key=lambda kv: float(kv[0])):
-                fh.write(f"{shape},{args.bodies},{args.steps},{f},{t['stable']},\"{t['message']}\"\n")
+                fh.write(f"{shape},{args.bodies},{args.steps},{f},{t['stable']},{t['ke_pe_end']:.4g},"
+                         f"{t['max_overlap_ratio']:.4g},\"{t['message']}\"\n")
     import common
     pyplot = common.plt()
-    fig, ax = pyplot.subplots(figsize=(6.5, 3.6))
+    fig, (ax, bx) = pyplot.subplots(1, 2, figsize=(13, 3.8))
     for y, (shape, e) in enumerate(results.items()):
         for f, t in e["tested"].items():
             ax.plot(float(f), y, "o" if t["stable"] else "x", color="g" if t["stable"] else "r")
         ax.plot([e["largest_stable"], e["first_unstable"]], [y, y], "k-", lw=3, alpha=0.4)
+        pts = sorted((float(f), t["ke_pe_end"]) for f, t in e["tested"].items() if t["stable"])
+        bx.plot([p[0] for p in pts], [p[1] for p in pts], "o-", label=f"{shape}: after {args.steps} steps")
+        bx.axhline(e["ke_pe_settled"], ls=":", color=f"C{y}", lw=1, label=f"{shape}: settled bed (0.1 T_c)")
     for x, lab, c in ((0.221, "0.221 √(m/k_max)", "C0"), (1.0, "√(m/k)", "C1"),
                       (math.sqrt(2), "Verlet, two bodies √2 √(m/k)", "C2"), (2.0, "Verlet, body on wall 2 √(m/k)", "C3")):
         ax.axvline(x, ls="--", color=c, lw=1, label=lab)
@@ -140,7 +166,12 @@ def main(argv=None):
     ax.set_ylim(-0.7, len(results) - 0.3)
     ax.set_xlabel("Δt / √(m_min/k_max)   (o stable, x unstable within %d steps)" % args.steps)
     ax.set_title(f"Critical time step of a settled bed ({args.bodies} bodies, bisection)")
-    ax.legend(fontsize=7, loc="upper right")
+    ax.legend(fontsize=7, loc="upper left")
+    bx.set_yscale("log")
+    bx.set_xlabel("Δt / √(m_min/k_max)")
+    bx.set_ylabel("KE/PE at the end of the trial")
+    bx.set_title("how quiet the runs that passed the check are")
+    bx.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(out / "critical_dt.png", dpi=110)
     pyplot.close(fig)
