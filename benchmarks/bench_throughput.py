@@ -94,10 +94,11 @@ def eepa_model(f0, m_eff_ref):
 
 
 # --------------------------------------------------------------- helpers
-def rss_bytes() -> int:
+def rss_bytes(field="VmRSS") -> int:
+    """Resident set size (``VmRSS``) or its peak (``VmHWM``) of this process, bytes."""
     with open("/proc/self/status") as f:
         for line in f:
-            if line.startswith("VmRSS:"):
+            if line.startswith(field + ":"):
                 return int(line.split()[1]) * 1024
     return -1
 
@@ -354,9 +355,10 @@ def memory_probe(n, bed_path):
     traced, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
     rss1 = rss_bytes()
+    hwm1 = rss_bytes("VmHWM")
     arrays = sum(a.nbytes for a in vars(sim).values() if isinstance(a, np.ndarray))
     arrays += sum(a.nbytes for a in vars(sim.verlet).values() if isinstance(a, np.ndarray))
-    print(json.dumps(dict(n=sim.n_bodies, rss_delta=rss1 - rss0, traced=traced, traced_peak=peak,
+    print(json.dumps(dict(n=sim.n_bodies, rss_delta=rss1 - rss0, hwm_delta=hwm1 - rss0, traced=traced, traced_peak=peak,
                           arrays=arrays, pairs=int(sim.verlet.n), capacity=int(sim.verlet.capacity))))
 
 
