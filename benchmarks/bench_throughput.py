@@ -109,11 +109,12 @@ def kinetic_energy(sim) -> float:
 
 
 def build_sim(pos, diam, vel, omega, box, row, skin, z_top, top_wall=True, gravity=(0.0, 0.0, -1.0),
-              domain=None, density=DENSITY):
+              domain=None, density=DENSITY, box_y=None):
     """A Simulation of spheres (centres ``pos``, diameters ``diam``) on a floor, optional top wall.
 
+    ``box`` (``box_y``: the y length when it differs) lateral periodic lengths;
     ``domain``: a decomposition (default serial; ``MPIDomain`` under mpirun)."""
-    sim = Simulation(box_lo=(0.0, 0.0, -1.0), box_hi=(box, box, z_top + 1.0),
+    sim = Simulation(box_lo=(0.0, 0.0, -1.0), box_hi=(box, box if box_y is None else box_y, z_top + 1.0),
                      periodic=(True, True, False), gravity=gravity, skin=skin, domain=domain)
     sim.add_material("grain", density)
     sim.add_material("steel", density)

@@ -28,6 +28,7 @@ summation (:mod:`pardem.exact_sum`).
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 from mpi4py import MPI
@@ -130,6 +131,7 @@ class MPIDomain:
         self.migrations = 0
         self.balances = 0
         self._rebuilds = 0
+        self.comm_time_s = 0.0        # wall time inside MPI calls (communicating and waiting), s
         self.send_idx = [np.zeros(0, np.int64)] * self.size
         self.recv_counts = [0] * self.size
 
@@ -191,7 +193,9 @@ class MPIDomain:
             edges = np.linspace(self.box_lo[a], self.box_hi[a], bins + 1)
             local = np.histogram(np.clip(sim.body_pos[:n, a], self.box_lo[a], self.box_hi[a]), bins=edges)[0]
             counts = np.empty_like(local)
+            t0 = time.perf_counter()
             self.comm.Allreduce(local.astype(np.int64), counts, op=MPI.SUM)
+            self.comm_time_s += time.perf_counter() - t0
             self.cuts[a] = balanced_cuts(counts, edges, parts, self.halo)
         self.balances += 1
 
@@ -214,7 +218,9 @@ class MPIDomain:
                 packed["hist_j"] = key_j[rows]
                 packed["hist"] = hist[rows]
                 sends[int(r)] = packed
+        t0 = time.perf_counter()
         recv = self.comm.alltoall(sends)
+        self.comm_time_s += time.perf_counter() - t0
         moved = int(leaving.sum())
         if moved:
             sim.keep_owned(~leaving)
@@ -225,7 +231,9 @@ class MPIDomain:
                 parts_i.append(p["hist_i"])
                 parts_j.append(p["hist_j"])
                 parts_h.append(p["hist"])
+        t0 = time.perf_counter()
         self.migrations += self.comm.allreduce(moved, op=MPI.SUM)
+        self.comm_time_s += time.perf_counter() - t0
         if len(parts_i) == 1:
             return key_i, key_j, hist
         ki = np.concatenate(parts_i)
@@ -254,7 +262,9 @@ class MPIDomain:
             bodies = np.unique(sim.elem_body[:m][near])
             self.send_idx[r] = bodies
             sends[r] = sim.pack_bodies(bodies, with_history=False)
+        t0 = time.perf_counter()
         recv = self.comm.alltoall(sends)
+        self.comm_time_s += time.perf_counter() - t0
         self.recv_counts = [0 if p is None else len(p["body_gid"]) for p in recv]
         for p in recv:
             if p is not None:
@@ -276,8 +286,10 @@ class MPIDomain:
         buf[:, 6:9] = sim.body_omega[idx]
         buf[:, 9:13] = sim.body_quat[idx]
         rb = self._recvbuf
+        t0 = time.perf_counter()
         self.comm.Alltoallv([buf, self._send_counts, self._send_displ, MPI.DOUBLE],
                             [rb, self._recv_counts, self._recv_displ, MPI.DOUBLE])
+        self.comm_time_s += time.perf_counter() - t0
         n = sim.n_bodies
         g = rb.shape[0]
         sim.body_pos[n:n + g] = rb[:, 0:3]
@@ -287,11 +299,14 @@ class MPIDomain:
 
     # ---------------------------------------------------------- reductions
     def _allreduce(self, x, op):
+        t0 = time.perf_counter()
         if isinstance(x, np.ndarray):           # buffer path, elementwise
             out = np.empty_like(x)
             self.comm.Allreduce(np.ascontiguousarray(x), out, op=op)
-            return out
-        return self.comm.allreduce(x, op=op)
+        else:
+            out = self.comm.allreduce(x, op=op)
+        self.comm_time_s += time.perf_counter() - t0
+        return out
 
     def max(self, x):
         return self._allreduce(x, MPI.MAX)
@@ -313,7 +328,9 @@ class MPIDomain:
         send[:, :width] = partials
         send[:, width] = counts
         recv = np.empty((self.size, q, width + 1))
+        t0 = time.perf_counter()
         self.comm.Allgather(send, recv)
+        self.comm_time_s += time.perf_counter() - t0
         out = np.empty(q)
         fsum_gathered(recv[:, :, :width], recv[:, :, width].astype(np.int64), out, np.empty(self.size * width))
         return out

@@ -18,6 +18,7 @@ class SerialDomain:
     rank = 0
     size = 1
     migrations = 0
+    comm_time_s = 0.0           # no communication on one rank
 
     def configure(self, sim, halo: float):
         self.halo = halo

@@ -1,0 +1,137 @@
+"""Strong scaling of the decomposition on this machine (issue 4): ~200 000 spheres, 1 vs 2 ranks.
+
+The settled, periodic 19 700-sphere bed of ``bench_throughput.py`` (cached in
+benchmarks/.cache/) is tiled ``--tiles X,Y`` times across its periodic axes (default 5 x 2:
+196 985 spheres in a 160 x 64 box): a tiling of a periodic packing is itself a settled periodic
+packing, so nothing has to be re-settled. Same scene as the LAMMPS comparison otherwise (linear
+spring-dashpot with tangential history, floor, top plane moving down at 0.5, skin 0.1, Δt 1e-4).
+Global ids follow a Morton curve.
+
+Runs alternate 1 rank and ``mpirun -n 2`` (``--repeat`` times), each after a 10-step warm-up,
+and report wall time per step, the speed-up, the parallel efficiency and, per rank, the share of
+the step spent inside MPI calls (communicating and waiting: ghost refresh, the rebuild decision
+and overlap max-reduction, wall-force gather, migration and ghost rebuilds;
+``MPIDomain.comm_time_s``).
+
+    python benchmarks/bench_strong_scaling.py [--steps 300] [--repeat 2] [--tiles 5,2]
+
+Timings need two idle cores: on a shared machine the 2-rank run waits for descheduled ranks, which
+shows as communication time.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, HERE)
+sys.path.insert(0, os.path.dirname(HERE))
+import bench_throughput as bt  # noqa: E402
+from lammps_compare import MPI_ENV, morton_order  # noqa: E402
+
+
+def tiled_bed(tx, ty):
+    """The cached FULL bed tiled tx x ty times in x and y (positions, diameters, velocities)."""
+    bed = bt.prepare_bed(bt.FULL["n"], bt.FULL["box"], log=lambda s: print(s, file=sys.stderr))
+    box = float(bed["box"])
+    parts = {k: [] for k in ("pos", "diam", "vel", "omega")}
+    for i in range(tx):
+        for j in range(ty):
+            p = bed["pos"].copy()
+            p[:, 0] = np.mod(p[:, 0], box) + i * box
+            p[:, 1] = np.mod(p[:, 1], box) + j * box
+            parts["pos"].append(p)
+            for k in ("diam", "vel", "omega"):
+                parts[k].append(bed[k])
+    out = {k: np.concatenate(v) for k, v in parts.items()}
+    lo = np.array([0.0, 0.0, -1.0])
+    hi = np.array([tx * box, ty * box, float(np.max(out["pos"][:, 2])) + 2.0])
+    o = morton_order(out["pos"], lo, hi)
+    out = {k: v[o] for k, v in out.items()}
+    return out, tx * box, ty * box
+
+
+def worker(a):
+    comm, size, rank, domain = None, 1, 0, None
+    if a.mpi:
+        from mpi4py import MPI
+        from pardem.decomposition.domain import MPIDomain
+        comm = MPI.COMM_WORLD
+        size, rank = comm.Get_size(), comm.Get_rank()
+        domain = MPIDomain(comm)
+    tx, ty = (int(t) for t in a.tiles.split(","))
+    bed, bx, by = tiled_bed(tx, ty)
+    z_top = float(np.max(bed["pos"][:, 2] + 0.5 * bed["diam"]))
+    sim = bt.build_sim(bed["pos"], bed["diam"], bed["vel"], bed["omega"], bx, bt.linear_model(), bt.SKIN, z_top,
+                       domain=domain, box_y=by)
+    del bed
+    sim.step(10)                                   # setup, first builds, kernels from the cache
+    c0 = sim.domain.comm_time_s
+    r0 = sim.rebuilds
+    if comm is not None:
+        comm.Barrier()
+    t0 = time.perf_counter()
+    sim.step(a.steps)
+    if comm is not None:
+        comm.Barrier()
+    wall = time.perf_counter() - t0
+    mine = dict(n=sim.n_bodies, comm_s=sim.domain.comm_time_s - c0, ghosts=int(sim.body_gid.shape[0] - sim.n_bodies))
+    allp = comm.gather(mine, root=0) if comm is not None else [mine]
+    if rank == 0:
+        print("RESULT " + json.dumps(dict(ranks=size, steps=a.steps, wall_s=wall, rebuilds=sim.rebuilds - r0,
+                                          per_rank=allp, n=sum(p["n"] for p in allp),
+                                          top_force=float(sim.wall_force[1, 2]))), flush=True)
+
+
+def run(ranks, a):
+    cmd = [sys.executable, os.path.abspath(__file__), "--worker", "--steps", str(a.steps), "--tiles", a.tiles]
+    env = dict(os.environ, **MPI_ENV, NUMBA_NUM_THREADS="1")
+    env["PYTHONPATH"] = os.path.dirname(HERE) + os.pathsep + env.get("PYTHONPATH", "")
+    if ranks > 1:
+        cmd = ["mpirun", "-n", str(ranks), "--oversubscribe", "-x", "NUMBA_NUM_THREADS", "-x", "PYTHONPATH"] + \
+            cmd + ["--mpi"]
+    out = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    lines = [ln for ln in out.stdout.splitlines() if ln.startswith("RESULT ")]
+    if out.returncode != 0 or not lines:
+        raise SystemExit(f"run on {ranks} rank(s) failed:\n{out.stdout[-2000:]}\n{out.stderr[-3000:]}")
+    return json.loads(lines[-1][7:])
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--steps", type=int, default=300)
+    p.add_argument("--repeat", type=int, default=2)
+    p.add_argument("--tiles", default="5,2")
+    p.add_argument("--json", default=os.path.join(HERE, "results", "strong_scaling.json"))
+    p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--mpi", action="store_true", help=argparse.SUPPRESS)
+    a = p.parse_args(argv)
+    if a.worker:
+        return worker(a)
+    runs = []
+    for k in range(a.repeat):
+        for ranks in (1, 2):
+            r = run(ranks, a)
+            runs.append(r)
+            share = ", ".join(f"rank {i}: {p['n']} bodies, {p['ghosts']} ghosts, comm {100 * p['comm_s'] / r['wall_s']:.1f} %"
+                              for i, p in enumerate(r["per_rank"]))
+            print(f"run {k + 1}, {ranks} rank(s): {r['n']} spheres, {r['wall_s'] / r['steps'] * 1e3:.1f} ms/step, "
+                  f"{r['n'] * r['steps'] / r['wall_s'] / 1e6:.2f} M p-steps/s, rebuilds {r['rebuilds']}; {share}",
+                  flush=True)
+    speedups = [runs[2 * k]["wall_s"] / runs[2 * k + 1]["wall_s"] for k in range(a.repeat)]
+    print(f"speed-up 1 -> 2 ranks (adjacent pairs): {', '.join(f'{s:.2f}' for s in speedups)}; "
+          f"median {float(np.median(speedups)):.2f}, efficiency {50 * float(np.median(speedups)):.0f} %")
+    os.makedirs(os.path.dirname(a.json), exist_ok=True)
+    with open(a.json, "w") as f:
+        json.dump(dict(runs=runs, speedups=speedups, load_average=os.getloadavg()), f, indent=1)
+    print(f"wrote {os.path.relpath(a.json)}")
+
+
+if __name__ == "__main__":
+    sys.exit(main())
