@@ -34,7 +34,10 @@ COMPACTION = ROOT / "tests" / "data" / "compaction_small.toml"
 PARDEM = [sys.executable, "-m", "pardem.cli"]
 # the requeue run: ~60 s of work on one core, against a 1-minute limit with USR1 20 s before it
 # (slurmctld checks every 30 s, so the signal comes 10-40 s after the start)
-REQUEUE_SETS = ["run.steps=60000", "run.log_interval=5000", "walls.1.motion.velocity=[0.0,0.0,-0.01]"]
+# 100 000 steps take about 60 s of CPU on an idle core here (2026-12-14 engine): longer than the
+# 40 s before the time-limit signal, so the job is always signalled and requeued at least once.
+REQUEUE_STEPS = 100000
+REQUEUE_SETS = [f"run.steps={REQUEUE_STEPS}", "run.log_interval=5000", "walls.1.motion.velocity=[0.0,0.0,-0.01]"]
 SCALING_SWEEP = ["insert.0.count=300,600", "run.steps=300"]
 
 
@@ -298,7 +301,7 @@ def test_time_limit_signal_checkpoint_requeue_resume(launched):
     assert re.search(r"--restart \S+", log), log[-4000:]
     run_dir = L.work / "runs" / "requeue" / jid
     summary = json.loads((run_dir / "summary.json").read_text())
-    assert summary["status"] == "completed" and summary["steps"] == 60000 and summary["restarted_from"]
+    assert summary["status"] == "completed" and summary["steps"] == REQUEUE_STEPS and summary["restarted_from"]
     from pardem.scene import read_state
     ref = L.wait_reference("requeue", timeout=600)
     _assert_same_state(read_state(str(run_dir)), read_state(str(ref)))
