@@ -72,3 +72,26 @@ def test_bad_scaling_refused(table, fragment):
     raw["scaling"] = table
     with pytest.raises(ConfigError, match=fragment):
         config.validate(raw)
+
+
+def test_reduced_box_study_smoke(tmp_path):
+    """experiments/scaling/run_study.py end to end on a tiny periodic box (reference + one scaled run)."""
+    import csv
+    import importlib.util
+    spec = importlib.util.spec_from_file_location("run_study", ROOT / "experiments" / "scaling" / "run_study.py")
+    study = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(study)
+    tiny = ["uniaxial.box_size=[0.026, 0.026]", "uniaxial.count=120", "uniaxial.levels_kPa=[10.0]",
+            "uniaxial.settle_max_time=0.15", "uniaxial.relax_time=0.01", "uniaxial.unconfined_max_strain=0.03",
+            "uniaxial.mould_height=0.1", "uniaxial.confined_speed=0.05", "uniaxial.unconfined_speed=0.05",
+            "uniaxial.fill_stress_kPa=2.0"]
+    study.main(["--case", "constant_adhesion", "--sizes", "2,2.5", "--rules", "p2", "--reduced",
+                "--out", str(tmp_path), *[x for s in tiny for x in ("--set", s)]])
+    base = tmp_path / "constant_adhesion"
+    rows = list(csv.DictReader(open(base / "study.csv")))
+    assert [(r["radius_mm"], r["rule"]) for r in rows] == [("2.0", "reference"), ("2.5", "p2")]
+    assert int(rows[1]["bodies"]) == round(120 / 1.25**3)
+    assert float(rows[1]["dt_s"]) == pytest.approx(1.25e-5)
+    assert float(rows[0]["sigma_u_error"]) == 0.0 and math.isfinite(float(rows[1]["confined_rms_kPa"]))
+    for name in ("speed_accuracy.png", "cost_vs_size.png", "comparison.png", "cost_by_size.csv"):
+        assert (base / name).stat().st_size > 0

@@ -7,14 +7,28 @@ and at larger radii with each scaling rule, then compares with the reference:
 * relative error of the unconfined strength σ_u,
 * RMS difference of the confined σ–ε curve (on the reference's strain grid, kPa),
 
-and draws the speed–accuracy chart (wall time against σ_u error, one point per size and rule)
-and wall time / particle count against particle size.
+and writes, under ``<out>/<case>/``:
+
+* ``study.csv`` (and ``study.json``): one row per size and rule: particle count, time step (s),
+  wall time (s), σ_u (kPa), its relative error, the confined-curve RMS (kPa), porosity after
+  unloading, coordination number at the σ_u peak;
+* ``cost_by_size.csv``: wall time (s, mean and range over the rules) and particle count per size;
+* ``speed_accuracy.png``: wall time (x) against |σ_u error| (y), one point per size and rule;
+* ``cost_vs_size.png``: wall time and particle count against particle radius;
+* ``comparison.png``: confined σ–ε, porosity–σ, coordination number–σ and unconfined σ–ε of
+  every run on top of the reference.
 
     python experiments/scaling/run_study.py --case constant_adhesion [--sizes 2,2.5,3,3.75]
-           [--rules unscaled,stiffness_only,p1,p2,p3] [--reduced] [--out runs/scaling]
+           [--rules unscaled,stiffness_only,p1,p2,p3] [--extra-runs 3:p2,5:p2] [--reduced] [--ref-seeds 63,64]
+           [--set KEY=VALUE ...] [--reuse] [--out runs/scaling]
 
-``--reduced`` uses a 30 x 30 mm box (a few hundred reference spheres) that runs in minutes;
-the full box is the benchmark (one Slurm array task per size x rule: slurm/scaling_array.sbatch).
+``--reduced`` uses a 50 x 50 mm box (the full box's short side, so that every size up to 5 mm
+keeps five particle diameters across it) with 1333 reference spheres (same sample height as the
+full box); it runs in minutes. The full 50 x 150 mm box is the benchmark (one Slurm array task
+per size x rule). ``--ref-seeds`` repeats the reference with other insertion seeds: the spread
+of their σ_u is the statistical noise floor any rule's error has to be read against.
+Each run writes ``study_row.json`` in its own folder; ``--reuse`` takes a run from there instead
+of running it again when its overrides are the same (a study can be extended size by size).
 """
 from __future__ import annotations
 
@@ -23,7 +37,6 @@ import csv
 import json
 import os
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -31,6 +44,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 PRESET = ROOT / "experiments" / "scaling" / "reference.toml"
+REFERENCE_MM = 2.0
 
 CASES = {
     "cohesionless": ["contacts.0.f0=0.0", "contacts.0.kadh=0.0"],
@@ -44,39 +58,76 @@ RULES = {
     "p2": ["scaling.adhesion_exponent=2.0"],
     "p3": ["scaling.adhesion_exponent=3.0"],
 }
-REDUCED = ["uniaxial.box_size=[0.03, 0.03]", "uniaxial.count=480", "uniaxial.mould_height=0.3",
+REDUCED = ["uniaxial.box_size=[0.05, 0.05]", "uniaxial.count=1333", "uniaxial.mould_height=0.3",
            "uniaxial.settle_max_time=0.4"]
 
 
-def overrides(case, radius_mm, rule, reduced):
+def overrides(case, radius_mm, rule, reduced, extra=(), seed=None):
+    """The ``--set`` list of one run (case, size, rule, reduced box, extra sets, seed)."""
     sets = list(CASES[case]) + [f"scaling.radius={radius_mm * 1e-3}"] + (REDUCED if reduced else [])
-    if radius_mm != 2.0:
+    if not rule.startswith("reference"):
         sets += RULES[rule]
+    sets += list(extra)
+    if seed is not None:
+        sets.append(f"simulation.seed={seed}")
     return sets
 
 
-def run_one(case, radius_mm, rule, reduced, out):
+def run_one(case, radius_mm, rule, sets, out, reuse=False):
+    """Run (or, with ``reuse``, reload) one protocol run; returns its study row."""
+    row_file = os.path.join(out, "study_row.json")
+    if reuse and os.path.exists(row_file):
+        with open(row_file) as fh:
+            row = json.load(fh)
+        if row.get("overrides") == sets:
+            print(f"reusing {out}")
+            return row
     from pardem import config
     from pardem.protocols.uniaxial import run_uniaxial
-    raw = config.load_raw(str(PRESET), overrides(case, radius_mm, rule, reduced))
-    t0 = time.perf_counter()
+    raw = config.load_raw(str(PRESET), sets)
     summary = run_uniaxial(raw, out, overwrite=True)
     ff = summary["flow_function"]
-    return {"case": case, "radius_mm": radius_mm, "rule": rule if radius_mm != 2.0 else "reference",
-            "bodies": summary["bodies"], "wall_time_s": time.perf_counter() - t0,
-            "sigma_u_kPa": ff[0]["sigma_u_kPa"] if ff else float("nan"), "out": out}
+    lv = ff[0] if ff else {}
+    row = {"case": case, "radius_mm": radius_mm, "rule": rule, "bodies": summary["bodies"],
+           "dt_s": summary.get("dt_s", float("nan")), "wall_time_s": summary["wall_time_s"],
+           "sigma1_kPa": lv.get("sigma1_kPa", float("nan")), "sigma_u_kPa": lv.get("sigma_u_kPa", float("nan")),
+           "porosity_after_unloading": lv.get("porosity_after_unloading", float("nan")),
+           "coordination_at_peak": lv.get("coordination_at_peak", float("nan")),
+           "out": out, "overrides": sets}
+    with open(row_file, "w") as fh:
+        json.dump(row, fh, indent=1)
+    return row
+
+
+def _series(path, prefix):
+    if not os.path.exists(path):
+        return {k: np.zeros(0) for k in ("strain", "sigma", "porosity", "Z")}
+    rows = [r for r in csv.DictReader(open(path)) if r["stage"].startswith(prefix)]
+    return {"strain": np.array([float(r["strain"]) for r in rows]),
+            "sigma": np.array([float(r["sigma_top_kPa"]) for r in rows]),
+            "porosity": np.array([float(r["porosity"]) for r in rows]),
+            "Z": np.array([float(r["Z"]) for r in rows])}
+
+
+def confined_series(out):
+    """Confined-stage series (strain > 0) of one run: strain, σ_top (kPa), porosity, Z."""
+    s = _series(os.path.join(out, "loading_series.csv"), "confined")
+    keep = s["strain"] > 0
+    return {k: v[keep] for k, v in s.items()}
+
+
+def unconfined_series(out):
+    """Unconfined-stage series of one run (strain from the stage start, σ_top in kPa)."""
+    return _series(os.path.join(out, "level_0", "series.csv"), "unconfined")
 
 
 def confined_curve(out):
-    rows = [r for r in csv.DictReader(open(os.path.join(out, "loading_series.csv")))
-            if r["stage"].startswith("confined")]
-    e = np.array([float(r["strain"]) for r in rows])
-    s = np.array([float(r["sigma_top_kPa"]) for r in rows])
-    keep = e > 0
-    return e[keep], s[keep]
+    s = confined_series(out)
+    return s["strain"], s["sigma"]
 
 
 def compare(results):
+    """Adds ``sigma_u_error`` (relative) and ``confined_rms_kPa`` to every row, against the reference."""
     ref = next(r for r in results if r["rule"] == "reference")
     e_ref, s_ref = confined_curve(ref["out"])
     for r in results:
@@ -88,6 +139,19 @@ def compare(results):
     return results
 
 
+def cost_by_size(results):
+    """Wall time (mean, min, max over the rules, s) and particle count per size (reference seed only)."""
+    by_size = {}
+    for r in results:
+        if r["rule"].startswith("reference_seed"):
+            continue
+        by_size.setdefault(r["radius_mm"], []).append(r)
+    return [{"radius_mm": s, "bodies": by_size[s][0]["bodies"], "runs": len(by_size[s]),
+             "wall_time_mean_s": float(np.mean([r["wall_time_s"] for r in by_size[s]])),
+             "wall_time_min_s": float(min(r["wall_time_s"] for r in by_size[s])),
+             "wall_time_max_s": float(max(r["wall_time_s"] for r in by_size[s]))} for s in sorted(by_size)]
+
+
 def charts(results, out):
     import matplotlib
     matplotlib.use("Agg")
@@ -95,9 +159,13 @@ def charts(results, out):
     fig, ax = plt.subplots(figsize=(6.4, 4.4))
     for rule in sorted({r["rule"] for r in results} - {"reference"}):
         pts = sorted((r["wall_time_s"], abs(r["sigma_u_error"]), r["radius_mm"]) for r in results if r["rule"] == rule)
-        ax.plot([p[0] for p in pts], [p[1] for p in pts], "o-", label=rule)
+        ax.plot([p[0] for p in pts], [p[1] for p in pts], "o-" if not rule.startswith("reference") else "k^",
+                label=rule if not rule.startswith("reference") else f"R0 = 2 mm, {rule[10:]}")
         for p in pts:
             ax.annotate(f"{p[2]:g} mm", (p[0], p[1]), fontsize=7)
+    ref = next(r for r in results if r["rule"] == "reference")
+    ax.axvline(ref["wall_time_s"], color="k", lw=0.8, ls=":", label="reference wall time")
+    ax.axhline(0.10, color="grey", lw=0.8, ls="--", label="10 %")
     ax.set_xscale("log")
     ax.set_xlabel("wall time (s)")
     ax.set_ylabel("|relative error of σ_u| vs reference")
@@ -106,52 +174,98 @@ def charts(results, out):
     fig.tight_layout()
     fig.savefig(os.path.join(out, "speed_accuracy.png"), dpi=110)
     plt.close(fig)
+
+    cost = cost_by_size(results)
     fig, ax = plt.subplots(figsize=(6.4, 4.4))
-    by_size = {}
-    for r in results:
-        by_size.setdefault(r["radius_mm"], []).append(r)
-    sizes = sorted(by_size)
-    ax.plot(sizes, [np.mean([r["wall_time_s"] for r in by_size[s]]) for s in sizes], "o-", label="wall time (s)")
+    sizes = [c["radius_mm"] for c in cost]
+    mean = np.array([c["wall_time_mean_s"] for c in cost])
+    err = [mean - [c["wall_time_min_s"] for c in cost], [c["wall_time_max_s"] for c in cost] - mean]
+    ax.errorbar(sizes, mean, yerr=err, fmt="o-", capsize=3, label="wall time (s), mean and range over rules")
     ax.set_xlabel("particle radius (mm)")
     ax.set_ylabel("wall time (s)")
     ax2 = ax.twinx()
-    ax2.plot(sizes, [by_size[s][0]["bodies"] for s in sizes], "s--", color="C1", label="particles")
+    ax2.plot(sizes, [c["bodies"] for c in cost], "s--", color="C1", label="particles")
     ax2.set_ylabel("particles")
     fig.legend(loc="upper right", fontsize=7)
     fig.tight_layout()
     fig.savefig(os.path.join(out, "cost_vs_size.png"), dpi=110)
     plt.close(fig)
 
+    fig, axes = plt.subplots(2, 2, figsize=(10, 7.5))
+    for r in results:
+        c, u = confined_series(r["out"]), unconfined_series(r["out"])
+        kw = {"color": "k", "lw": 2.0} if r["rule"] == "reference" else {"lw": 0.9}
+        label = "reference 2 mm" if r["rule"] == "reference" else f"{r['radius_mm']:g} mm {r['rule']}"
+        axes[0, 0].plot(c["strain"], c["sigma"], label=label, **kw)
+        axes[0, 1].plot(c["sigma"], c["porosity"], **kw)
+        axes[1, 0].plot(c["sigma"], c["Z"], **kw)
+        axes[1, 1].plot(u["strain"], u["sigma"], **kw)
+    for a, (x, y) in zip(axes.flat, [("strain", "σ (kPa)"), ("σ (kPa)", "porosity"),
+                                     ("σ (kPa)", "coordination number Z"), ("unconfined strain", "σ (kPa)")]):
+        a.set_xlabel(x)
+        a.set_ylabel(y)
+    axes[0, 0].set_title("confined σ–ε")
+    axes[0, 1].set_title("porosity–σ (confined)")
+    axes[1, 0].set_title("coordination number–σ (confined)")
+    axes[1, 1].set_title("unconfined σ–ε")
+    axes[0, 0].legend(fontsize=6)
+    fig.tight_layout()
+    fig.savefig(os.path.join(out, "comparison.png"), dpi=100)
+    plt.close(fig)
+
+
+def write_tables(results, base):
+    with open(os.path.join(base, "study.json"), "w") as fh:
+        json.dump(results, fh, indent=1)
+    with open(os.path.join(base, "study.csv"), "w") as fh:
+        fh.write("radius_mm,rule,bodies,dt_s,wall_time_s,sigma1_kPa,sigma_u_kPa,sigma_u_error,confined_rms_kPa,"
+                 "porosity_after_unloading,coordination_at_peak\n")
+        for r in results:
+            fh.write(f"{r['radius_mm']},{r['rule']},{r['bodies']},{r['dt_s']:.4g},{r['wall_time_s']:.1f},"
+                     f"{r['sigma1_kPa']:.4g},{r['sigma_u_kPa']:.4g},{r['sigma_u_error']:.4f},"
+                     f"{r['confined_rms_kPa']:.4g},{r['porosity_after_unloading']:.4f},"
+                     f"{r['coordination_at_peak']:.3f}\n")
+            print(f"R = {r['radius_mm']:4.2f} mm {r['rule']:16s} N = {r['bodies']:6d} wall {r['wall_time_s']:7.1f} s "
+                  f"sigma_u {r['sigma_u_kPa']:8.3f} kPa  error {r['sigma_u_error']:+.3f}  "
+                  f"confined RMS {r['confined_rms_kPa']:.3g} kPa")
+    with open(os.path.join(base, "cost_by_size.csv"), "w") as fh:
+        fh.write("radius_mm,bodies,runs,wall_time_mean_s,wall_time_min_s,wall_time_max_s\n")
+        for c in cost_by_size(results):
+            fh.write(f"{c['radius_mm']},{c['bodies']},{c['runs']},{c['wall_time_mean_s']:.1f},"
+                     f"{c['wall_time_min_s']:.1f},{c['wall_time_max_s']:.1f}\n")
+
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--case", choices=sorted(CASES), default="constant_adhesion")
-    ap.add_argument("--sizes", default="2,2.5,3,3.75")
+    ap.add_argument("--sizes", default="2,2.5,3,3.75", help="radii in mm; 2 (the reference) always runs")
     ap.add_argument("--rules", default="unscaled,stiffness_only,p1,p2,p3")
     ap.add_argument("--reduced", action="store_true")
+    ap.add_argument("--ref-seeds", default="", help="extra insertion seeds for repeats of the reference")
+    ap.add_argument("--extra-runs", default="", metavar="R:RULE,...",
+                    help="single size:rule runs besides the sizes x rules grid, e.g. 3:p2,5:p2")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="extra override for every run")
+    ap.add_argument("--reuse", action="store_true", help="take runs with the same overrides from their study_row.json")
     ap.add_argument("--out", default=str(ROOT / "runs" / "scaling"))
     args = ap.parse_args(argv)
     sizes = [float(x) for x in args.sizes.split(",")]
-    rules = args.rules.split(",")
+    rules = [r for r in args.rules.split(",") if r]
+    extra = [(float(x.split(":")[0]), x.split(":")[1]) for x in args.extra_runs.split(",") if x]
+    bad = [r for r in rules + [e[1] for e in extra] if r not in RULES]
+    if bad:
+        ap.error(f"--rules: unknown rule {bad[0]!r} (one of {', '.join(RULES)})")
     base = os.path.join(args.out, args.case)
-    results = [run_one(args.case, 2.0, "reference", args.reduced, os.path.join(base, "R2_reference"))]
-    for size in sizes:
-        if size == 2.0:
-            continue
-        for rule in rules:
-            results.append(run_one(args.case, size, rule, args.reduced, os.path.join(base, f"R{size:g}_{rule}")))
+    jobs = [(REFERENCE_MM, "reference", None)]
+    jobs += [(REFERENCE_MM, f"reference_seed{int(s)}", int(s)) for s in args.ref_seeds.split(",") if s]
+    jobs += [(size, rule, None) for size in sizes if size != REFERENCE_MM for rule in rules]
+    jobs += [(size, rule, None) for size, rule in extra if (size, rule, None) not in jobs]
+    results = []
+    for size, rule, seed in jobs:
+        sets = overrides(args.case, size, rule, args.reduced, args.set, seed)
+        results.append(run_one(args.case, size, rule, sets, os.path.join(base, f"R{size:g}_{rule}"), args.reuse))
     compare(results)
     os.makedirs(base, exist_ok=True)
-    with open(os.path.join(base, "study.json"), "w") as fh:
-        json.dump(results, fh, indent=1)
-    with open(os.path.join(base, "study.csv"), "w") as fh:
-        fh.write("radius_mm,rule,bodies,wall_time_s,sigma_u_kPa,sigma_u_error,confined_rms_kPa\n")
-        for r in results:
-            fh.write(f"{r['radius_mm']},{r['rule']},{r['bodies']},{r['wall_time_s']:.1f},{r['sigma_u_kPa']:.4g},"
-                     f"{r['sigma_u_error']:.4f},{r['confined_rms_kPa']:.4g}\n")
-            print(f"R = {r['radius_mm']:4.2f} mm {r['rule']:15s} N = {r['bodies']:6d} wall {r['wall_time_s']:7.1f} s "
-                  f"sigma_u {r['sigma_u_kPa']:8.3f} kPa  error {r['sigma_u_error']:+.3f}  "
-                  f"confined RMS {r['confined_rms_kPa']:.3g} kPa")
+    write_tables(results, base)
     charts(results, base)
 
 

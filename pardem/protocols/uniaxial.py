@@ -93,6 +93,7 @@ def expand(raw: dict) -> tuple[dict, dict]:
             raise ConfigError(f"uniaxial.{key}: unknown material '{uni[key]}'")
     sp = species[uni["species"]]
     s = 1.0
+    insert_count = uni["count"]               # [[insert]] gets the reference count: validate() scales it once
     if "scaling" in raw:                      # coarse graining: lengths x s, count x s^-3 (SPEC §4)
         from pardem import scaling
         s = scaling.factor(scaling.check_table(raw["scaling"]))
@@ -154,7 +155,7 @@ def expand(raw: dict) -> tuple[dict, dict]:
                          "periodic": [True, True, False]}
         raw["walls"] = platens
         region = {"kind": "box", "lo": [0.0, 0.0, 0.5 * length], "hi": [lx, ly, 0.5 * length + fill_h]}
-    raw["insert"] = [{"species": uni["species"], "count": uni["count"], "region": region}]
+    raw["insert"] = [{"species": uni["species"], "count": insert_count, "region": region}]
     raw.setdefault("run", {})
     cfg = validate(raw)
     return cfg, uni
