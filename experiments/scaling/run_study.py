@@ -19,13 +19,14 @@ and writes, under ``<out>/<case>/``:
   every run on top of the reference.
 
     python experiments/scaling/run_study.py --case constant_adhesion [--sizes 2,2.5,3,3.75]
-           [--rules unscaled,stiffness_only,p1,p2,p3] [--extra-runs 3:p2,5:p2] [--reduced] [--ref-seeds 63,64]
-           [--set KEY=VALUE ...] [--reuse] [--out runs/scaling]
+           [--rules unscaled,stiffness_only,p1,p2,p3] [--extra-runs 3:p2,5:p2,3.75:p2:63] [--reduced] [--ref-seeds 63,64]
+           [--set KEY=VALUE ...] [--reuse] [--out runs/scaling] [--slurm-list FILE | --from-array BASE/ID]
 
 ``--reduced`` uses a 50 x 50 mm box (the full box's short side, so that every size up to 5 mm
-keeps five particle diameters across it) with 1333 reference spheres (same sample height as the
-full box); it runs in minutes. The full 50 x 150 mm box is the benchmark (one Slurm array task
-per size x rule). ``--ref-seeds`` repeats the reference with other insertion seeds: the spread
+keeps five particle diameters across it) with 1333 reference spheres: a sample about 36 mm high
+(9 reference diameters; the full box's is about 300 mm); it runs in minutes. The full
+50 x 150 mm box is the benchmark: ``--slurm-list FILE`` writes one Slurm array task per size x rule
+for ``pardem submit scaling``, ``--from-array BASE/ARRAY_ID`` compares the finished tasks. ``--ref-seeds`` repeats the reference with other insertion seeds: the spread
 of their σ_u is the statistical noise floor any rule's error has to be read against.
 Each run writes ``study_row.json`` in its own folder; ``--reuse`` takes a run from there instead
 of running it again when its overrides are the same (a study can be extended size by size).
@@ -66,7 +67,7 @@ def overrides(case, radius_mm, rule, reduced, extra=(), seed=None):
     """The ``--set`` list of one run (case, size, rule, reduced box, extra sets, seed)."""
     sets = list(CASES[case]) + [f"scaling.radius={radius_mm * 1e-3}"] + (REDUCED if reduced else [])
     if not rule.startswith("reference"):
-        sets += RULES[rule]
+        sets += RULES[rule.split("_seed")[0]]
     sets += list(extra)
     if seed is not None:
         sets.append(f"simulation.seed={seed}")
@@ -85,7 +86,14 @@ def run_one(case, radius_mm, rule, sets, out, reuse=False):
     from pardem import config
     from pardem.protocols.uniaxial import run_uniaxial
     raw = config.load_raw(str(PRESET), sets)
-    summary = run_uniaxial(raw, out, overwrite=True)
+    row = study_row(case, radius_mm, rule, run_uniaxial(raw, out, overwrite=True), out, sets)
+    with open(row_file, "w") as fh:
+        json.dump(row, fh, indent=1)
+    return row
+
+
+def study_row(case, radius_mm, rule, summary, out, sets):
+    """One study row from a uniaxial run's summary (``summary.json``)."""
     ff = summary["flow_function"]
     lv = ff[0] if ff else {}
     row = {"case": case, "radius_mm": radius_mm, "rule": rule, "bodies": summary["bodies"],
@@ -94,9 +102,21 @@ def run_one(case, radius_mm, rule, sets, out, reuse=False):
            "porosity_after_unloading": lv.get("porosity_after_unloading", float("nan")),
            "coordination_at_peak": lv.get("coordination_at_peak", float("nan")),
            "out": out, "overrides": sets}
-    with open(row_file, "w") as fh:
-        json.dump(row, fh, indent=1)
     return row
+
+
+def slurm_line(sets):
+    """One task line of ``pardem submit scaling --list`` (overrides as words, no spaces inside values)."""
+    return " ".join(x.replace(" ", "") for x in sets)
+
+
+def from_array(case, radius_mm, rule, sets, run_dir):
+    """A study row from a finished Slurm array task's folder (``pardem submit scaling``)."""
+    path = os.path.join(run_dir, "summary.json")
+    if not os.path.exists(path):
+        raise SystemExit(f"--from-array: {path} missing (task for R = {radius_mm:g} mm, {rule} not finished)")
+    with open(path) as fh:
+        return study_row(case, radius_mm, rule, json.load(fh), run_dir, sets)
 
 
 def _series(path, prefix):
@@ -140,10 +160,10 @@ def compare(results):
 
 
 def cost_by_size(results):
-    """Wall time (mean, min, max over the rules, s) and particle count per size (reference seed only)."""
+    """Wall time (mean, min, max over the rules, s) and particle count per size (preset seed only)."""
     by_size = {}
     for r in results:
-        if r["rule"].startswith("reference_seed"):
+        if "_seed" in r["rule"]:                 # repeats with other seeds measure scatter, not cost
             continue
         by_size.setdefault(r["radius_mm"], []).append(r)
     return [{"radius_mm": s, "bodies": by_size[s][0]["bodies"], "runs": len(by_size[s]),
@@ -159,8 +179,9 @@ def charts(results, out):
     fig, ax = plt.subplots(figsize=(6.4, 4.4))
     for rule in sorted({r["rule"] for r in results} - {"reference"}):
         pts = sorted((r["wall_time_s"], abs(r["sigma_u_error"]), r["radius_mm"]) for r in results if r["rule"] == rule)
-        ax.plot([p[0] for p in pts], [p[1] for p in pts], "o-" if not rule.startswith("reference") else "k^",
-                label=rule if not rule.startswith("reference") else f"R0 = 2 mm, {rule[10:]}")
+        style = "k^" if rule.startswith("reference") else ("x" if "_seed" in rule else "o-")
+        ax.plot([p[0] for p in pts], [p[1] for p in pts], style,
+                label=f"2 mm reference, {rule[10:]}" if rule.startswith("reference") else rule)
         for p in pts:
             ax.annotate(f"{p[2]:g} mm", (p[0], p[1]), fontsize=7)
     ref = next(r for r in results if r["rule"] == "reference")
@@ -243,26 +264,45 @@ def main(argv=None):
     ap.add_argument("--reduced", action="store_true")
     ap.add_argument("--ref-seeds", default="", help="extra insertion seeds for repeats of the reference")
     ap.add_argument("--extra-runs", default="", metavar="R:RULE,...",
-                    help="single size:rule runs besides the sizes x rules grid, e.g. 3:p2,5:p2")
+                    help="single size:rule[:seed] runs besides the sizes x rules grid, e.g. 3:p2,5:p2,3.75:p2:63")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="extra override for every run")
     ap.add_argument("--reuse", action="store_true", help="take runs with the same overrides from their study_row.json")
+    ap.add_argument("--slurm-list", metavar="FILE", help="write one task line per run (for `pardem submit scaling "
+                    "experiments/scaling/reference.toml --list FILE`) and stop")
+    ap.add_argument("--from-array", metavar="BASE/ARRAY_ID", help="compare the finished tasks BASE/ARRAY_ID_<k> of "
+                    "such an array (same options as for --slurm-list) instead of running")
     ap.add_argument("--out", default=str(ROOT / "runs" / "scaling"))
     args = ap.parse_args(argv)
     sizes = [float(x) for x in args.sizes.split(",")]
     rules = [r for r in args.rules.split(",") if r]
-    extra = [(float(x.split(":")[0]), x.split(":")[1]) for x in args.extra_runs.split(",") if x]
-    bad = [r for r in rules + [e[1] for e in extra] if r not in RULES]
+    extra = [x.split(":") for x in args.extra_runs.split(",") if x]
+    bad = [e[1] if len(e) > 1 else "" for e in extra if len(e) not in (2, 3) or e[1] not in RULES]
+    bad += [r for r in rules if r not in RULES]
     if bad:
         ap.error(f"--rules: unknown rule {bad[0]!r} (one of {', '.join(RULES)})")
     base = os.path.join(args.out, args.case)
     jobs = [(REFERENCE_MM, "reference", None)]
     jobs += [(REFERENCE_MM, f"reference_seed{int(s)}", int(s)) for s in args.ref_seeds.split(",") if s]
     jobs += [(size, rule, None) for size in sizes if size != REFERENCE_MM for rule in rules]
-    jobs += [(size, rule, None) for size, rule in extra if (size, rule, None) not in jobs]
+    for e in extra:
+        seed = int(e[2]) if len(e) == 3 else None
+        job = (float(e[0]), e[1] + (f"_seed{seed}" if seed is not None else ""), seed)
+        if job not in jobs:
+            jobs.append(job)
+    all_sets = [overrides(args.case, size, rule, args.reduced, args.set, seed) for size, rule, seed in jobs]
+    if args.slurm_list:
+        with open(args.slurm_list, "w") as fh:
+            fh.write(f"# run_study.py --case {args.case} jobs: " + ", ".join(f"{j[0]:g} mm {j[1]}" for j in jobs) + "\n")
+            fh.writelines(slurm_line(sets) + "\n" for sets in all_sets)
+        print(f"wrote {len(jobs)} tasks to {args.slurm_list}; submit with: pardem submit scaling {PRESET} "
+              f"--list {args.slurm_list}")
+        return
     results = []
-    for size, rule, seed in jobs:
-        sets = overrides(args.case, size, rule, args.reduced, args.set, seed)
-        results.append(run_one(args.case, size, rule, sets, os.path.join(base, f"R{size:g}_{rule}"), args.reuse))
+    for k, ((size, rule, seed), sets) in enumerate(zip(jobs, all_sets)):
+        if args.from_array:
+            results.append(from_array(args.case, size, rule, sets, f"{args.from_array}_{k}"))
+        else:
+            results.append(run_one(args.case, size, rule, sets, os.path.join(base, f"R{size:g}_{rule}"), args.reuse))
     compare(results)
     os.makedirs(base, exist_ok=True)
     write_tables(results, base)
