@@ -164,9 +164,10 @@ def curve_stats(d: Path) -> dict:
     return out
 
 
-def compare(d: Path, ref: Path, sigma1: float) -> dict:
+def compare(d: Path, ref: Path, sigma1: float, su=None, su_ref=None) -> dict:
     """Errors of one case against the reference: porosity–stress (max |Δη| on 0.5 kPa … 0.95 σ1),
-    σ_u (relative), unconfined σ–ε (rms difference on the common strain range, relative to the
+    σ_u (relative; ``su``/``su_ref``: the protocol's σ_u of the two cases, else the peaks of the
+    recorded curves), unconfined σ–ε (rms difference on the common strain range, relative to the
     reference σ_u)."""
     grid = np.linspace(0.5, 0.95 * sigma1, 40)
     eta, eta_ref = porosity_at_stress(d, grid), porosity_at_stress(ref, grid)
@@ -174,14 +175,17 @@ def compare(d: Path, ref: Path, sigma1: float) -> dict:
     out = {"porosity_error": float(np.max(np.abs(eta - eta_ref)[ok])) if ok.any() else float("nan")}
     e, s = unconfined_curve(d)
     er, sr = unconfined_curve(ref)
+    if su and su_ref:
+        out["sigma_u_error"] = abs(su - su_ref) / su_ref
     if e.size > 3 and er.size > 3:
-        su_ref = float(sr.max())
-        out["sigma_u_error"] = abs(float(s.max()) - su_ref) / su_ref
+        su_ref = su_ref or float(sr.max())
+        out.setdefault("sigma_u_error", abs(float(s.max()) - su_ref) / su_ref)
         top = min(e.max(), er.max())
         g = np.linspace(0.0, top, 60)
         out["unconfined_curve_error"] = float(np.sqrt(np.mean((np.interp(g, e, s) - np.interp(g, er, sr)) ** 2))) / su_ref
     else:
-        out["sigma_u_error"] = out["unconfined_curve_error"] = float("nan")
+        out.setdefault("sigma_u_error", float("nan"))
+        out["unconfined_curve_error"] = float("nan")
     return out
 
 

@@ -51,7 +51,8 @@ def main(argv=None):
     ref = rows[-1]
     for r in rows:
         if r["status"] == "completed":
-            r.update(common.compare(Path(r["dir"]), Path(ref["dir"]), args.level))
+            r.update(common.compare(Path(r["dir"]), Path(ref["dir"]), args.level, r["sigma_u_kPa"],
+                                    ref["sigma_u_kPa"]))
         else:
             r.update(porosity_error=float("nan"), sigma_u_error=float("nan"), unconfined_curve_error=float("nan"))
         r["wall_time_vs_reference"] = r["wall_time_s"] / ref["wall_time_s"]

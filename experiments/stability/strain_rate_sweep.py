@@ -14,7 +14,7 @@ level. Strain rate = platen speed / sample height at the platen's first contact.
   number I = γ̇ d / √(P/ρ) against the rate; the quasi-static limit I = 1e-3 is marked.
 
     python experiments/stability/strain_rate_sweep.py --out runs/stability/rate
-           [--confined-rates 0.05,0.2,1,5] [--unconfined-rates 0.05,0.2,1,5,20,60] [--dt-fraction 0.1]
+           [--confined-rates 0.05,0.2,1,5] [--unconfined-rates 0.05,0.2,1,2,5,10,20,60] [--dt-fraction 0.1]
 
 Writes strain_rate_sweep.csv / .json, speed_accuracy_rate.png, rate_strength.png (σ_u and max I
 against strain rate) and curves_rate.png. Finished cases are reused.
@@ -57,7 +57,7 @@ def main(argv=None):
     ap.add_argument("--level", type=float, default=8.0, help="consolidation stress σ1 (kPa)")
     ap.add_argument("--dt-fraction", type=float, default=0.1)
     ap.add_argument("--confined-rates", default="0.05,0.2,1,5")
-    ap.add_argument("--unconfined-rates", default="0.05,0.2,1,5,20,60")
+    ap.add_argument("--unconfined-rates", default="0.05,0.2,1,2,5,10,20,60")
     ap.add_argument("--out", default=str(common.ROOT / "runs" / "stability" / "rate"))
     args = ap.parse_args(argv)
     out = Path(args.out)
@@ -75,7 +75,8 @@ def main(argv=None):
     rows = []
     for rate in (float(x) for x in args.confined_rates.split(",") if x):
         v = rate * h_c
-        r = common.run_case(out / f"confined_{rate:g}", base + [f"uniaxial.confined_speed={v}"], preset)
+        sets = base + [f"uniaxial.confined_speed={v}"] + (["uniaxial.measure_interval=40"] if rate > 1 else [])
+        r = common.run_case(out / f"confined_{rate:g}", sets, preset)
         r.update(stage="confined", rate_1_s=rate, speed_mm_s=v * 1e3, dir=str(out / f"confined_{rate:g}"))
         rows.append(r)
         print(f"confined {rate:g} 1/s ({v * 1e3:.3g} mm/s): {r['status']} wall {r['wall_time_s']:.0f} s "
@@ -88,8 +89,9 @@ def main(argv=None):
 
     for rate in (float(x) for x in args.unconfined_rates.split(",") if x):
         v = rate * h_u
-        r = common.run_case(out / f"unconfined_{rate:g}", base + [f"uniaxial.unconfined_speed={v}"], preset,
-                            args=("--level", "0"), prepare=branch)
+        # above 1/s the stage is short: record every 20 steps (measure_interval / 2) for a resolved curve
+        sets = base + [f"uniaxial.unconfined_speed={v}"] + (["uniaxial.measure_interval=40"] if rate > 1 else [])
+        r = common.run_case(out / f"unconfined_{rate:g}", sets, preset, args=("--level", "0"), prepare=branch)
         r.update(stage="unconfined", rate_1_s=rate, speed_mm_s=v * 1e3, dir=str(out / f"unconfined_{rate:g}"))
         rows.append(r)
         print(f"unconfined {rate:g} 1/s ({v * 1e3:.3g} mm/s): {r['status']} wall {r['wall_time_s']:.0f} s "
@@ -101,15 +103,18 @@ def main(argv=None):
         slow = Path(group[0]["dir"])
         for r in group:
             if r["status"] == "completed":
-                r.update(common.compare(Path(r["dir"]), slow, args.level))
+                r.update(common.compare(Path(r["dir"]), slow, args.level, r["sigma_u_kPa"], group[0]["sigma_u_kPa"]))
             else:
                 r.update(porosity_error=float("nan"), sigma_u_error=float("nan"), unconfined_curve_error=float("nan"))
     out.mkdir(parents=True, exist_ok=True)
     common.write_csv(out / "strain_rate_sweep.csv", rows, KEYS)
-    (out / "strain_rate_sweep.json").write_text(json.dumps({"reference": ref, "rows": rows, "height_confined_m": h_c,
-                                                            "height_unconfined_m": h_u}, indent=1))
     conf = [r for r in rows if r["stage"] == "confined"]
     unc = [r for r in rows if r["stage"] == "unconfined"]
+    limits = {g[0]["stage"]: quasi_static_rate([r for r in g if r["status"] == "completed"]) for g in (conf, unc) if g}
+    print(f"strain rate where the largest inertial number reaches 1e-3: {limits}")
+    (out / "strain_rate_sweep.json").write_text(json.dumps({"reference": ref, "rows": rows, "height_confined_m": h_c,
+                                                            "height_unconfined_m": h_u,
+                                                            "quasi_static_rate_1_s": limits}, indent=1))
     for r in rows:
         print(f"{r['stage']:10s} {r['rate_1_s']:<5g} 1/s  {r['status']:9s} wall {r['wall_time_s']:6.1f} s  "
               f"sigma_u {r['sigma_u_kPa'] or float('nan'):.3f} kPa  I_c {r.get('max_inertial_number_confined', float('nan')):.2e}"
@@ -123,6 +128,17 @@ def main(argv=None):
                               errors=(("sigma_u_error", "σ_u (relative)"),
                                       ("unconfined_curve_error", "unconfined σ–ε (rms / σ_u)")))
     plot_rate(out, conf, unc)
+
+
+def quasi_static_rate(rows, limit=1e-3):
+    """Strain rate (1/s) where the stage's largest inertial number crosses ``limit`` (log interpolation)."""
+    key = {"unconfined": "max_inertial_number_unconfined", "confined": "max_inertial_number_confined"}
+    pts = sorted((r["rate_1_s"], r[key[r["stage"]]]) for r in rows if r.get(key[r["stage"]]))
+    for (r0, i0), (r1, i1) in zip(pts, pts[1:]):
+        if i0 < limit <= i1:
+            t = (np.log(limit) - np.log(i0)) / (np.log(i1) - np.log(i0))
+            return float(np.exp(np.log(r0) + t * (np.log(r1) - np.log(r0))))
+    return None
 
 
 def plot_rate(out, conf, unc):
@@ -139,14 +155,18 @@ def plot_rate(out, conf, unc):
             b.plot([r["rate_1_s"] for r in ok], [r[key[r["stage"]]] for r in ok], m, label=lab)
     b.axhline(1e-3, color="r", ls=":", label="quasi-static limit I = 1e-3")
     b.axhline(1e-4, color="0.5", ls=":", label="I = 1e-4 (the study)")
-    qs = [r["rate_1_s"] for r in unc if r["status"] == "completed" and r["max_inertial_number_unconfined"] < 1e-3]
+    for group, c in ((unc, "C0"), (conf, "C1")):
+        rq = quasi_static_rate([r for r in group if r["status"] == "completed"])
+        if rq:
+            for ax in (a, b):
+                ax.axvline(rq, color=c, ls="-.", lw=1)
+            a.annotate(f"I = 1e-3 ({group[0]['stage']}) at {rq:.2g}/s", (rq, 0.02), xycoords=("data", "axes fraction"),
+                       rotation=90, fontsize=7, color=c, xytext=(-9, 0), textcoords="offset points")
     for ax in (a, b):
         ax.set_xscale("log")
         ax.set_xlabel("strain rate (1/s)")
-        if qs:
-            ax.axvspan(min(r["rate_1_s"] for r in unc) * 0.8, max(qs), color="g", alpha=0.08)
     a.set_ylabel("unconfined strength σ_u (kPa)")
-    a.set_title("σ_u against strain rate (green: unconfined I < 1e-3)")
+    a.set_title("σ_u against strain rate (dash-dot: quasi-static limit I = 1e-3)")
     b.set_yscale("log")
     b.set_ylabel("largest inertial number of the stage")
     a.legend(fontsize=7)
@@ -161,13 +181,13 @@ def plot_rate(out, conf, unc):
         if c["time"].size:
             axes[0].plot(c["sigma_top_kPa"], c["porosity"], label=f"{r['rate_1_s']:g}/s")
         if un["time"].size:
-            axes[1].plot(un["strain"], un["sigma_top_kPa"], label=f"{r['rate_1_s']:g}/s")
+            axes[1].plot(un["strain"][0] - un["strain"], un["sigma_top_kPa"], label=f"{r['rate_1_s']:g}/s")
     for r in unc:
         e, s = common.unconfined_curve(Path(r["dir"]))
         if e.size:
             axes[2].plot(e, s, label=f"{r['rate_1_s']:g}/s")
     axes[0].set(xlabel="axial stress (kPa)", ylabel="porosity", title="confined loading (rate varied)")
-    axes[1].set(xlabel="axial strain", ylabel="top-platen stress (kPa)", title="unloading (confined rate varied)")
+    axes[1].set(xlabel="strain recovered since unloading began", ylabel="top-platen stress (kPa)", title="unloading (confined rate varied)")
     axes[2].set(xlabel="axial strain", ylabel="axial stress (kPa)", title="unconfined (unconfined rate varied)")
     for ax in axes:
         ax.legend(fontsize=7)

@@ -63,7 +63,8 @@ def main(argv=None):
     ref = next(r for r in rows if r["fraction"] == args.reference)
     rep = case(args.reference, args.replicate_seed)
     for r in rows + [rep]:
-        r.update(common.compare(Path(r["dir"]), Path(ref["dir"]), args.level) if r["status"] == "completed"
+        r.update(common.compare(Path(r["dir"]), Path(ref["dir"]), args.level,
+                                  r["sigma_u_kPa"], ref["sigma_u_kPa"]) if r["status"] == "completed"
                  else {"porosity_error": float("nan"), "sigma_u_error": float("nan"),
                        "unconfined_curve_error": float("nan")})
     floors = {k: rep[k] for k in ("porosity_error", "sigma_u_error", "unconfined_curve_error")}
