@@ -57,7 +57,9 @@ def run_case(out: Path, sets: list[str], preset: Path = TINY, args: tuple = (), 
     out = Path(out)
     rec_path = out / "case.json"
     if rec_path.exists():
-        return json.loads(rec_path.read_text())
+        rec = json.loads(rec_path.read_text())
+        rec.update(curve_stats(out))          # read from the series again: cheap, follows this file's definitions
+        return rec
     if out.exists():
         shutil.rmtree(out)
     out.mkdir(parents=True)
@@ -155,12 +157,13 @@ def curve_stats(d: Path) -> dict:
         out["max_inertial_number_confined"] = float(np.max(c["inertial_number"][sig > 0.05 * sig.max()], initial=0.0))
         out["strain_at_sigma1"] = float(c["strain"][-1])
         out["porosity_at_sigma1"] = float(c["porosity"][-1])
-    if un["time"].size > 2:
-        # fluctuation of the unloading curve: rms of the top-platen stress about its running trend
-        s = un["sigma_top_kPa"]
-        trend = np.convolve(s, np.ones(3) / 3, mode="same")
-        out["unloading_rms_fluctuation_kPa"] = float(np.sqrt(np.mean((s - trend)[1:-1] ** 2)))
-        out["unloading_top_bottom_diff_kPa"] = float(np.mean(np.abs(s - un["sigma_bottom_kPa"])))
+    if un["time"].size > 8:
+        # fluctuation of the unloading curve: rms residual of σ_top about a cubic fit in strain, over σ1
+        s, e = un["sigma_top_kPa"], un["strain"]
+        x = (e - e.min()) / max(np.ptp(e), 1e-12)
+        resid = s - np.polyval(np.polyfit(x, s, 3), x)
+        out["unloading_fluctuation"] = float(np.sqrt(np.mean(resid**2)) / max(s.max(), 1e-12))
+        out["unloading_rows"] = int(s.size)
     return out
 
 

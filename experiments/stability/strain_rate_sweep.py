@@ -34,7 +34,7 @@ import common  # noqa: E402
 
 KEYS = ["stage", "rate_1_s", "speed_mm_s", "status", "wall_time_s", "steps", "sigma_u_kPa", "strain_at_peak",
         "porosity_at_sigma1", "strain_at_sigma1", "porosity_after_unloading", "max_inertial_number_confined",
-        "max_inertial_number_unconfined", "unloading_rms_fluctuation_kPa", "unloading_top_bottom_diff_kPa",
+        "max_inertial_number_unconfined", "unloading_fluctuation", "unloading_rows",
         "porosity_error", "sigma_u_error", "unconfined_curve_error", "message"]
 
 
@@ -75,7 +75,8 @@ def main(argv=None):
     rows = []
     for rate in (float(x) for x in args.confined_rates.split(",") if x):
         v = rate * h_c
-        sets = base + [f"uniaxial.confined_speed={v}"] + (["uniaxial.measure_interval=40"] if rate > 1 else [])
+        # from 1/s on the unloading lasts a few thousand steps: record every 40 steps to resolve it
+        sets = base + [f"uniaxial.confined_speed={v}"] + (["uniaxial.measure_interval=40"] if rate >= 1 else [])
         r = common.run_case(out / f"confined_{rate:g}", sets, preset)
         r.update(stage="confined", rate_1_s=rate, speed_mm_s=v * 1e3, dir=str(out / f"confined_{rate:g}"))
         rows.append(r)
@@ -119,7 +120,7 @@ def main(argv=None):
         print(f"{r['stage']:10s} {r['rate_1_s']:<5g} 1/s  {r['status']:9s} wall {r['wall_time_s']:6.1f} s  "
               f"sigma_u {r['sigma_u_kPa'] or float('nan'):.3f} kPa  I_c {r.get('max_inertial_number_confined', float('nan')):.2e}"
               f"  I_u {r['max_inertial_number_unconfined'] or float('nan'):.2e}  porosity err {r['porosity_error']:.4f}"
-              f"  sigma_u err {r['sigma_u_error']:.3f}  unloading fluct {r.get('unloading_rms_fluctuation_kPa', float('nan')):.3f} kPa")
+              f"  sigma_u err {r['sigma_u_error']:.3f}  unloading fluct {r.get('unloading_fluctuation', float('nan')):.4f} of sigma1")
     common.speed_accuracy(out / "speed_accuracy_rate.png", conf, "rate_1_s", "{:g}/s",
                           "Confined strain rate: wall time against error (vs the slowest rate)")
     if unc:
