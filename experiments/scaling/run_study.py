@@ -11,7 +11,8 @@ and writes, under ``<out>/<case>/``:
 
 * ``study.csv`` (and ``study.json``): one row per size and rule: particle count, time step (s),
   wall time (s), σ_u (kPa), its relative error, the confined-curve RMS (kPa), porosity after
-  unloading, coordination number at the σ_u peak;
+  unloading, coordination number and unconfined strain at the σ_u peak (a peak at
+  ``uniaxial.unconfined_max_strain`` means the stage ended before σ_u was reached);
 * ``cost_by_size.csv``: wall time (s, mean and range over the rules) and particle count per size;
 * ``speed_accuracy.png``: wall time (x) against |σ_u error| (y), one point per size and rule;
 * ``cost_vs_size.png``: wall time and particle count against particle radius;
@@ -82,6 +83,10 @@ def run_one(case, radius_mm, rule, sets, out, reuse=False):
             row = json.load(fh)
         if row.get("overrides") == sets:
             print(f"reusing {out}")
+            if "strain_at_peak" not in row:          # rows written before the column existed
+                with open(os.path.join(out, "summary.json")) as fh:
+                    row["strain_at_peak"] = (json.load(fh)["flow_function"] or [{}])[0].get("strain_at_peak",
+                                                                                           float("nan"))
             return row
     from pardem import config
     from pardem.protocols.uniaxial import run_uniaxial
@@ -101,6 +106,7 @@ def study_row(case, radius_mm, rule, summary, out, sets):
            "sigma1_kPa": lv.get("sigma1_kPa", float("nan")), "sigma_u_kPa": lv.get("sigma_u_kPa", float("nan")),
            "porosity_after_unloading": lv.get("porosity_after_unloading", float("nan")),
            "coordination_at_peak": lv.get("coordination_at_peak", float("nan")),
+           "strain_at_peak": lv.get("strain_at_peak", float("nan")),
            "out": out, "overrides": sets}
     return row
 
@@ -188,10 +194,11 @@ def charts(results, out):
     ax.axvline(ref["wall_time_s"], color="k", lw=0.8, ls=":", label="reference wall time")
     ax.axhline(0.10, color="grey", lw=0.8, ls="--", label="10 %")
     ax.set_xscale("log")
+    ax.set_ylim(bottom=0.0)
     ax.set_xlabel("wall time (s)")
     ax.set_ylabel("|relative error of σ_u| vs reference")
     ax.set_title("Coarse graining: speed against accuracy")
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=7, loc="best", framealpha=0.6)
     fig.tight_layout()
     fig.savefig(os.path.join(out, "speed_accuracy.png"), dpi=110)
     plt.close(fig)
@@ -240,12 +247,12 @@ def write_tables(results, base):
         json.dump(results, fh, indent=1)
     with open(os.path.join(base, "study.csv"), "w") as fh:
         fh.write("radius_mm,rule,bodies,dt_s,wall_time_s,sigma1_kPa,sigma_u_kPa,sigma_u_error,confined_rms_kPa,"
-                 "porosity_after_unloading,coordination_at_peak\n")
+                 "porosity_after_unloading,coordination_at_peak,strain_at_peak\n")
         for r in results:
             fh.write(f"{r['radius_mm']},{r['rule']},{r['bodies']},{r['dt_s']:.4g},{r['wall_time_s']:.1f},"
                      f"{r['sigma1_kPa']:.4g},{r['sigma_u_kPa']:.4g},{r['sigma_u_error']:.4f},"
                      f"{r['confined_rms_kPa']:.4g},{r['porosity_after_unloading']:.4f},"
-                     f"{r['coordination_at_peak']:.3f}\n")
+                     f"{r['coordination_at_peak']:.3f},{r['strain_at_peak']:.4f}\n")
             print(f"R = {r['radius_mm']:4.2f} mm {r['rule']:16s} N = {r['bodies']:6d} wall {r['wall_time_s']:7.1f} s "
                   f"sigma_u {r['sigma_u_kPa']:8.3f} kPa  error {r['sigma_u_error']:+.3f}  "
                   f"confined RMS {r['confined_rms_kPa']:.3g} kPa")
