@@ -44,7 +44,7 @@ def run_case(case, runs, ranks):
     if os.path.exists(os.path.join(out, "summary.json")):
         return out, None
     cmd = [os.path.join(os.path.dirname(sys.executable), "pardem"), "run", PRESET, "--out", out, "--overwrite",
-           "--set", f"silo.orifice_diameter={n * D}", "--set", f"silo.diameter={nbin * D}",
+           "--set", f"silo.orifice_diameter={n * D:.6g}", "--set", f"silo.diameter={nbin * D:.6g}",
            "--set", f"silo.count={count}", "--set", f"silo.discharge_time={t_dis}"]
     if ranks > 1:
         cmd = ["mpirun", "-n", str(ranks), "--oversubscribe"] + cmd
@@ -167,7 +167,7 @@ def _plot(rows, curves, fit, path):
         bx.plot(ts, np.polyval(b, ts) * 1e3, "k--", lw=1)
     bx.set_xlabel("time since opening (s)")
     bx.set_ylabel("discharged mass (g)")
-    bx.set_title("discharge curves (dashed: fits, 20–80 % of the discharged mass)")
+    bx.set_title("discharged mass (dashed: fits over 20–80 % of it)")
     bx.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)

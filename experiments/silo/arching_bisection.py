@@ -1,0 +1,151 @@
+"""Critical orifice of a cohesive silo by bisection over runs, and a Jenike-style estimate (SPEC §6.3).
+
+    python experiments/silo/arching_bisection.py --lo 4 --hi 16 --runs 3 \\
+        [--preset experiments/silo/cohesive_limestone.toml] [--out runs/silo_cohesive] \\
+        [--flow-function experiments/silo/results/limestone_flow_function.csv]
+
+Each run is ``pardem run PRESET --set silo.orifice_diameter=D0`` (D0 given in particle diameters d of
+the preset, after scaling); a run *arches* when the protocol reports it (no body out for
+``silo.arch_time`` with bodies left). ``--lo`` must arch and ``--hi`` must flow (both are run first
+if missing, and checked); then ``--runs`` bisection runs halve the bracket. Runs that finished are read,
+not repeated.
+
+Jenike-style estimate, printed and written with the runs (``arching.csv``, ``arching.json``):
+
+    B_crit = H(θ) σ_c(σ1) / (ρ_b g)
+
+the outlet at which the stress that the weight of a dome-shaped arch puts on itself, σ1' = ρ_b g B / H,
+equals the unconfined strength σ_c of the powder. Assumptions: H = 2 (circular outlet, a conical
+flow channel near vertical, Jenike's H(θ) = 2 + θ/60° at θ = 0); σ1 = the mean vertical stress on
+the silo base at the end of the fill, measured in the runs (the static fill is the stress history
+the powder has when the orifice opens; the vertical stress is taken as the major principal stress);
+σ_c(σ1) from a straight line through the flow function of the uniaxial experiment for the same
+material (σ_u against σ1; below its lowest consolidation level this is an extrapolation); ρ_b the
+simulated bulk density of the fill. Units: lengths m, stresses Pa (kPa in the flow function file).
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+import tomllib
+
+import numpy as np
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+G = 9.81
+
+
+def particle_diameter(preset: str) -> float:
+    """d (m) of the preset's silo species after its [scaling] table."""
+    with open(preset, "rb") as fh:
+        raw = tomllib.load(fh)
+    sp = raw["species"][raw["silo"]["species"]]
+    d = float(sp["diameter"]) if sp["shape"] == "paired" else 2 * float(sp["radius"])
+    if "scaling" in raw:
+        d *= raw["scaling"]["radius"] / raw["scaling"]["reference_radius"]
+    return d
+
+
+def run(preset, out_root, d, ratio, overrides):
+    out = os.path.join(out_root, f"D{ratio:.3f}")
+    if not os.path.exists(os.path.join(out, "summary.json")):
+        cmd = [os.path.join(os.path.dirname(sys.executable), "pardem"), "run", preset, "--out", out, "--overwrite",
+               "--set", f"silo.orifice_diameter={ratio * d:.6g}"] + [x for o in overrides for x in ("--set", o)]
+        os.makedirs(out_root, exist_ok=True)
+        print("+", " ".join(cmd), flush=True)
+        t0 = time.perf_counter()
+        with open(out + ".log", "w") as log:
+            rc = subprocess.call(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT)
+        if rc != 0:
+            sys.exit(f"arching_bisection: run D0/d = {ratio:g} failed (exit {rc}); see {out}.log")
+        print(f"  D0/d = {ratio:g}: {time.perf_counter() - t0:.0f} s wall", flush=True)
+    s = json.load(open(os.path.join(out, "summary.json")))
+    return {"D0_over_d": ratio, "D0_m": ratio * d, "arched": s["arched"], "discharged_bodies": s["discharged_bodies"],
+            "bodies": s["bodies"], "flow_rate_kg_s": s["flow_rate_kg_s"], "bulk_density_kg_m3": s["bulk_density_kg_m3"],
+            "bottom_stress_at_open_Pa": s.get("bottom_stress_at_open_Pa", float("nan")),
+            "wall_time_s": s["wall_time_s"]}
+
+
+def flow_function_line(path):
+    """(a, b) of σ_c = a + b σ1 (kPa) through the uniaxial flow function CSV (sigma1_kPa, sigma_u_kPa)."""
+    with open(path) as fh:
+        rows = list(csv.DictReader(fh))
+    s1 = np.array([float(r["sigma1_kPa"]) for r in rows])
+    su = np.array([float(r["sigma_u_kPa"]) for r in rows])
+    b, a = np.polyfit(s1, su, 1)
+    return float(a), float(b), s1.tolist(), su.tolist()
+
+
+def jenike(rho_b, sigma1_pa, ff, H=2.0):
+    """B_crit (m) = H σ_c(σ1) / (ρ_b g), σ_c from the flow-function line ``ff`` = (a, b) in kPa."""
+    a, b = ff[0], ff[1]
+    sigma_c = (a + b * sigma1_pa / 1e3) * 1e3
+    return H * sigma_c / (rho_b * G), sigma_c
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--preset", default=os.path.join(ROOT, "experiments", "silo", "cohesive_limestone.toml"))
+    p.add_argument("--out", default=os.path.join(ROOT, "runs", "silo_cohesive"))
+    p.add_argument("--lo", type=float, required=True, help="D0/d that arches")
+    p.add_argument("--hi", type=float, required=True, help="D0/d that flows")
+    p.add_argument("--runs", type=int, default=3, help="bisection runs after the two ends")
+    p.add_argument("--flow-function", default=os.path.join(ROOT, "experiments", "silo", "results", "limestone_flow_function.csv"),
+                   help="uniaxial flow function CSV (default: the limestone 2-level run of experiments/uniaxial/README.md)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY.PATH=VALUE")
+    p.add_argument("--results", default=os.path.join(ROOT, "experiments", "silo", "results"))
+    a = p.parse_args(argv)
+    if not 0 < a.lo < a.hi:
+        sys.exit("arching_bisection: --lo and --hi: need 0 < lo < hi (D0/d)")
+    d = particle_diameter(a.preset)
+    rows = [run(a.preset, a.out, d, a.lo, a.overrides), run(a.preset, a.out, d, a.hi, a.overrides)]
+    lo, hi = a.lo, a.hi
+    if not rows[0]["arched"] or rows[1]["arched"]:
+        print(f"arching_bisection: bracket not valid: D0/d = {lo:g} {'arched' if rows[0]['arched'] else 'flowed'}, "
+              f"{hi:g} {'arched' if rows[1]['arched'] else 'flowed'}; widen --lo/--hi")
+    else:
+        for _ in range(a.runs):
+            mid = round(0.5 * (lo + hi), 3)
+            r = run(a.preset, a.out, d, mid, a.overrides)
+            rows.append(r)
+            lo, hi = (mid, hi) if r["arched"] else (lo, mid)
+    print(f"{'D0/d':>7} {'D0 mm':>7} {'arched':>6} {'out':>6} {'rho_b':>7} {'sigma_base Pa':>13} {'wall s':>7}")
+    for r in sorted(rows, key=lambda r: r["D0_over_d"]):
+        print(f"{r['D0_over_d']:7.3f} {r['D0_m'] * 1e3:7.1f} {str(r['arched']):>6} {r['discharged_bodies']:6d} "
+              f"{r['bulk_density_kg_m3']:7.0f} {r['bottom_stress_at_open_Pa']:13.0f} {r['wall_time_s']:7.0f}")
+    result = {"particle_diameter_m": d, "bracket_D0_over_d": [lo, hi], "bracket_D0_m": [lo * d, hi * d],
+              "runs": rows}
+    if os.path.exists(a.flow_function):
+        ff = flow_function_line(a.flow_function)
+        rho_b = float(np.mean([r["bulk_density_kg_m3"] for r in rows]))
+        s1 = float(np.mean([r["bottom_stress_at_open_Pa"] for r in rows]))
+        B, sc = jenike(rho_b, s1, ff)
+        result["jenike"] = {"H": 2.0, "rho_b_kg_m3": rho_b, "sigma1_Pa": s1, "sigma_c_Pa": sc, "B_crit_m": B,
+                            "B_crit_over_d": B / d, "flow_function": {"a_kPa": ff[0], "b": ff[1],
+                                                                      "sigma1_kPa": ff[2], "sigma_u_kPa": ff[3],
+                                                                      "file": a.flow_function}}
+        print(f"critical orifice (runs): {lo * d * 1e3:.1f} mm < B < {hi * d * 1e3:.1f} mm "
+              f"({lo:g} < B/d < {hi:g})")
+        print(f"Jenike-style: sigma_c = {ff[0]:.3g} + {ff[1]:.3g} sigma1 (kPa); sigma1 = {s1:.0f} Pa -> "
+              f"sigma_c = {sc:.0f} Pa; B = 2 sigma_c/(rho_b g) = {B * 1e3:.1f} mm = {B / d:.1f} d (rho_b = {rho_b:.0f})")
+    else:
+        print(f"arching_bisection: no flow function at {a.flow_function}; Jenike estimate skipped")
+    os.makedirs(a.results, exist_ok=True)
+    with open(os.path.join(a.results, "arching.json"), "w") as fh:
+        json.dump(result, fh, indent=2)
+    with open(os.path.join(a.results, "arching.csv"), "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        for r in sorted(rows, key=lambda r: r["D0_over_d"]):
+            w.writerow(r)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
