@@ -10,8 +10,10 @@ engine's √(m_min/k_max) with k_max = k2. The result is compared with
   a wall and √2 √(m/k) for two equal bodies (m* = m/2), i.e. 2.0 and 1.41 T_c;
 * the dense-packing estimate with rotation, 0.221 √(m/k_max) (one published value).
 
-"Stable" means: no instability detected within ``--steps`` steps; a growth rate barely above one
-per step needs more steps to show, so the bisection bounds the limit from above.
+Two limits are bisected: the largest Δt the engine's check accepts for ``--steps`` steps, and the
+largest Δt after which the bed is still at rest (KE/PE below ``--quiet``, the SPEC §5 settle
+criterion). Above the second the integrator pumps energy into the bed (it "boils") while the
+engine's check still passes; both limits are bounds from above (slower growth needs more steps).
 
     python experiments/stability/critical_dt.py --out runs/stability/critical_dt [--bodies 400]
            [--steps 3000] [--shapes paired,sphere] [--iterations 7]
@@ -118,6 +120,18 @@ def bisect(shape, args, cache):
         else:
             hi, msg_hi = mid, msg
     entry.update(largest_stable=lo, first_unstable=hi, message=msg_hi)
+    # second criterion: the bed stays at rest (KE/PE after the trial below the settle criterion)
+    qlo, qhi = 0.1, hi
+    for _ in range(args.iterations):
+        mid = round(0.5 * (qlo + qhi), 6)
+        t = trial(mid)
+        quiet = t["stable"] and t["ke_pe_end"] < args.quiet
+        print(f"{shape}: dt = {mid:.4f} T_c: {'at rest' if quiet else 'heated'} (KE/PE {t['ke_pe_end']:.3g})", flush=True)
+        if quiet:
+            qlo = mid
+        else:
+            qhi = mid
+    entry.update(largest_quiet=qlo, first_heated=qhi, quiet_limit=args.quiet)
     return entry
 
 
@@ -128,6 +142,8 @@ def main(argv=None):
     ap.add_argument("--settle", type=float, default=0.12, help="settling time (s) at 0.1 T_c")
     ap.add_argument("--shapes", default="paired,sphere")
     ap.add_argument("--iterations", type=int, default=7)
+    ap.add_argument("--quiet", type=float, default=1e-5,
+                    help="KE/PE a bed at rest stays below (the settle criterion of SPEC §5)")
     ap.add_argument("--probe", default="0.1,0.3,0.5,0.7,1.0", help="fractions always tried besides the bisection")
     ap.add_argument("--out", default=str(ROOT / "runs" / "stability" / "critical_dt"))
     args = ap.parse_args(argv)
@@ -143,6 +159,8 @@ def main(argv=None):
         print(f"{shape}: largest stable dt = {e['largest_stable']:.3f} T_c (T_c = sqrt(m/k_max) = {e['T_c_s']:.4g} s, "
               f"Z = {e['Z']:.2f}); first unstable {e['first_unstable']:.3f} T_c; single contact 1.41-2.0 T_c; "
               f"dense-packing estimate 0.221 T_c; message at failure: {e['message']}")
+        print(f"{shape}: largest dt keeping the bed at rest (KE/PE < {args.quiet:g} after {args.steps} steps) = "
+              f"{e['largest_quiet']:.3f} T_c; first heated {e['first_heated']:.3f} T_c")
     with open(out / "critical_dt.csv", "w") as fh:
         fh.write("shape,bodies,steps,fraction_of_tc,stable,ke_pe_end,max_overlap_ratio,message\n")
         for shape, e in results.items():
@@ -156,15 +174,18 @@ def main(argv=None):
         for f, t in e["tested"].items():
             ax.plot(float(f), y, "o" if t["stable"] else "x", color="g" if t["stable"] else "r")
         ax.plot([e["largest_stable"], e["first_unstable"]], [y, y], "k-", lw=3, alpha=0.4)
+        ax.plot([e["largest_quiet"], e["first_heated"]], [y, y], "-", color="orange", lw=6, alpha=0.6)
         pts = sorted((float(f), t["ke_pe_end"]) for f, t in e["tested"].items() if t["stable"])
         bx.plot([p[0] for p in pts], [p[1] for p in pts], "o-", label=f"{shape}: after {args.steps} steps")
         bx.axhline(e["ke_pe_settled"], ls=":", color=f"C{y}", lw=1, label=f"{shape}: settled bed (0.1 T_c)")
+    bx.axhline(args.quiet, ls="--", color="orange", lw=1, label=f"at rest: KE/PE < {args.quiet:g}")
     for x, lab, c in ((0.221, "0.221 √(m/k_max)", "C0"), (1.0, "√(m/k)", "C1"),
                       (math.sqrt(2), "Verlet, two bodies √2 √(m/k)", "C2"), (2.0, "Verlet, body on wall 2 √(m/k)", "C3")):
         ax.axvline(x, ls="--", color=c, lw=1, label=lab)
     ax.set_yticks(range(len(results)), [f"{s} (Z={e['Z']:.1f})" for s, e in results.items()])
     ax.set_ylim(-0.7, len(results) - 0.3)
-    ax.set_xlabel("Δt / √(m_min/k_max)   (o stable, x unstable within %d steps)" % args.steps)
+    ax.set_xlabel("Δt / √(m_min/k_max)   (o passed, x stopped by the engine within %d steps;\n"
+                  "grey bar: engine-check limit, orange bar: the bed stops staying at rest)" % args.steps)
     ax.set_title(f"Critical time step of a settled bed ({args.bodies} bodies, bisection)")
     ax.legend(fontsize=7, loc="upper left")
     bx.set_yscale("log")

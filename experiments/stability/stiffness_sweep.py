@@ -36,6 +36,8 @@ def main(argv=None):
     ap.add_argument("--level", type=float, default=8.0, help="consolidation stress σ1 (kPa)")
     ap.add_argument("--dt-fraction", type=float, default=0.1)
     ap.add_argument("--out", default=str(common.ROOT / "runs" / "stability" / "stiffness"))
+    ap.add_argument("--scatter", default=str(common.ROOT / "runs" / "stability" / "dt" / "timestep_sweep.json"),
+                    help="time-step sweep JSON whose second-fill errors are drawn as the scatter (if present)")
     args = ap.parse_args(argv)
     out = Path(args.out)
     rows = []
@@ -64,8 +66,10 @@ def main(argv=None):
               f"  dt {r['dt_s']:.3g} s  strain at sigma1 {r.get('strain_at_sigma1', float('nan')):.4f}"
               f"  porosity at sigma1 {r.get('porosity_at_sigma1', float('nan')):.4f}  sigma_u {r['sigma_u_kPa'] or float('nan'):.3f} kPa"
               f"  porosity err {r['porosity_error']:.4f}  sigma_u err {r['sigma_u_error']:.3f}")
+    floors = json.loads(Path(args.scatter).read_text())["floors"] if Path(args.scatter).exists() else None
     common.speed_accuracy(out / "speed_accuracy_stiffness.png", rows, "k1_N_m", "k1={:g}",
-                          "Contact stiffness: wall time against error", ref_label=f"k1 = {ref['k1_N_m']:g} N/m")
+                          "Contact stiffness: wall time against error", floors=floors,
+                          ref_label=f"k1 = {ref['k1_N_m']:g} N/m")
     pyplot = common.plt()
     fig, axes = pyplot.subplots(1, 3, figsize=(15, 4.2))
     for r in rows:
