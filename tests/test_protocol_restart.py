@@ -21,8 +21,8 @@ from pardem.engine import Simulation
 ROOT = Path(__file__).resolve().parents[1]
 UNIAXIAL = str(ROOT / "tests" / "data" / "uniaxial_tiny.toml")
 SILO = str(ROOT / "tests" / "data" / "silo_tiny.toml")
-ONE_LEVEL = ["--set", "uniaxial.levels_kPa=[4.0]"]
-SHORT_SILO = ["--set", "silo.discharge_time=0.25"]
+ONE_LEVEL = ["--set", "uniaxial.levels_kPa=[2.0]", "--set", "uniaxial.unconfined_max_strain=0.03"]
+SHORT_SILO = ["--set", "silo.settle_max_time=0.1", "--set", "silo.discharge_time=0.15"]
 
 
 @pytest.fixture
@@ -69,8 +69,8 @@ def _interrupted(capsys, argv):
 def test_uniaxial_interrupted_twice_continues_bitwise(tmp_path, capsys, signal_after):
     a, b = tmp_path / "A", tmp_path / "B"
     assert cli.main(["run", UNIAXIAL, "--out", str(a), *ONE_LEVEL]) == 0
-    # fill 7 800 steps, confined_0 to ~30 900, level 0: unloading, relax, unconfined from ~35 000
-    left = signal_after(12000, 40000)
+    # fill 7 800 steps, confined_0 to ~23 000, level 0: unloading, relax, unconfined ~26 300 to ~39 000
+    left = signal_after(12000, 32000)
     err = _interrupted(capsys, ["run", UNIAXIAL, "--out", str(b), *ONE_LEVEL])
     assert "stage 'confined_0'" in err and len(left) == 1
     assert not (b / "fill.json").exists() and (b / "checkpoints").is_dir()
@@ -88,7 +88,7 @@ def test_uniaxial_interrupted_twice_continues_bitwise(tmp_path, capsys, signal_a
 def test_silo_interrupted_in_fill_and_discharge_continues_bitwise(tmp_path, capsys, signal_after):
     a, b = tmp_path / "A", tmp_path / "B"
     assert cli.main(["run", SILO, "--out", str(a), *SHORT_SILO]) == 0
-    left = signal_after(3000, 15000)          # fill ends at step 8 000
+    left = signal_after(3000, 9000)           # the fill ends by its budget at ~5 500 steps
     err = _interrupted(capsys, ["run", SILO, "--out", str(b), *SHORT_SILO])
     assert "stage 'fill'" in err and len(left) == 1
     err = _interrupted(capsys, ["run", SILO, "--out", str(b), *SHORT_SILO, "--restart", str(b)])
@@ -110,7 +110,7 @@ def test_protocol_restart_refusals(tmp_path, capsys):
     assert "no checkpoint of the fill" in capsys.readouterr().err
 
 
-FAST_SILO = ["--set", "silo.settle_max_time=0.05", "--set", "silo.discharge_time=0.06"]
+FAST_SILO = ["--set", "silo.settle_max_time=0.03", "--set", "silo.discharge_time=0.03"]
 
 
 @pytest.mark.mpi(n=2, timeout=600)
@@ -120,7 +120,7 @@ def test_signal_on_one_rank_stops_all_ranks_and_continues_bitwise(mpi_tmp_path, 
     a, b = mpi_tmp_path / "A", mpi_tmp_path / "B"
     assert cli.main(["run", SILO, "--out", str(a), *FAST_SILO]) == 0
     if mh.world_rank() == 1:
-        signal_after(1500)
+        signal_after(1000)
     assert cli.main(["run", SILO, "--out", str(b), *FAST_SILO]) == 75
     err = capsys.readouterr().err
     if mh.world_rank() == 0:
