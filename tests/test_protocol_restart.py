@@ -4,7 +4,7 @@ The signal is sent by the process to itself once the simulation has passed given
 steps (a wrapper around Simulation.run), so the interruption points are exact:
 a uniaxial run is stopped in confined loading and again in the unconfined
 compression of its level; a silo in its fill and again during discharge (bodies
-being removed). Each stop exits with status 75 and a message naming the signal
+being removed), with interval checkpoints as well. Each stop exits with status 75 and a message naming the signal
 and --restart; the finished runs' results, series and stage counters equal the
 uninterrupted run's exactly (wall times aside).
 """
@@ -89,11 +89,13 @@ def test_silo_interrupted_in_fill_and_discharge_continues_bitwise(tmp_path, caps
     a, b = tmp_path / "A", tmp_path / "B"
     assert cli.main(["run", SILO, "--out", str(a), *SHORT_SILO]) == 0
     left = signal_after(3000, 9000)           # the fill ends by its budget at ~5 500 steps
-    err = _interrupted(capsys, ["run", SILO, "--out", str(b), *SHORT_SILO])
+    every = [*SHORT_SILO, "--set", "output.checkpoint_interval=2500"]    # B also checkpoints on its own
+    err = _interrupted(capsys, ["run", SILO, "--out", str(b), *every])
     assert "stage 'fill'" in err and len(left) == 1
-    err = _interrupted(capsys, ["run", SILO, "--out", str(b), *SHORT_SILO, "--restart", str(b)])
+    assert len(os.listdir(b / "checkpoints")) == 2          # at the interval, then on the signal
+    err = _interrupted(capsys, ["run", SILO, "--out", str(b), *every, "--restart", str(b)])
     assert "stage 'discharge'" in err and not left
-    assert cli.main(["run", SILO, "--out", str(b), *SHORT_SILO, "--restart", str(b)]) == 0
+    assert cli.main(["run", SILO, "--out", str(b), *every, "--restart", str(b)]) == 0
     sa, sb = _json(a / "summary.json"), _json(b / "summary.json")
     assert sa["discharged_bodies"] > 20
     assert sb == sa
