@@ -24,7 +24,7 @@ RUN_DIR=${PARDEM_RUN_DIR:-$SLURM_SUBMIT_DIR/runs/$SLURM_JOB_NAME/$SLURM_JOB_ID}
 mkdir -p "$RUN_DIR"
 if [ -f "$RUN_DIR/summary.json" ]; then pardem_log "$RUN_DIR already holds a finished run"; exit 0; fi
 ARGS=(run "$CONFIG" --out "$RUN_DIR" "${SETS[@]}")
-if ls -d "$RUN_DIR"/checkpoints/step* 2>/dev/null | grep -qv '\.tmp$'; then
+if ls -d "$RUN_DIR"/checkpoints/step* "$RUN_DIR"/level_*/checkpoints/step* 2>/dev/null | grep -qv '\.tmp$'; then
     ARGS+=(--restart "$RUN_DIR")          # continue from the newest complete checkpoint
 fi
 pardem_choose_launcher

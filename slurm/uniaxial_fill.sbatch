@@ -16,8 +16,8 @@ PARDEM_MODULES=({{MODULES}})
 PARDEM={{PARDEM}}
 CONFIG={{CONFIG}}
 SETS=({{SETS}})
-# the uniaxial stages do not checkpoint: a requeue after the signal starts the fill again
-: "${PARDEM_MAX_REQUEUES:=1}"
+# the stages checkpoint on the signal: a requeued fill continues from its checkpoint
+: "${PARDEM_MAX_REQUEUES:=20}"
 
 {{COMMON}}
 
@@ -25,6 +25,10 @@ pardem_setup
 RUN_DIR=${PARDEM_RUN_DIR:-$SLURM_SUBMIT_DIR/runs/$SLURM_JOB_NAME/$SLURM_JOB_ID}
 mkdir -p "$RUN_DIR"
 if [ -f "$RUN_DIR/fill.json" ]; then pardem_log "$RUN_DIR already holds the fill"; exit 0; fi
+ARGS=(run "$CONFIG" --out "$RUN_DIR" --fill-only "${SETS[@]}")
+if ls -d "$RUN_DIR"/checkpoints/step* 2>/dev/null | grep -qv '\.tmp$'; then
+    ARGS+=(--restart "$RUN_DIR")          # continue the interrupted fill / loading
+fi
 pardem_choose_launcher
-pardem_step "$PARDEM" run "$CONFIG" --out "$RUN_DIR" --fill-only "${SETS[@]}"
+pardem_step "$PARDEM" "${ARGS[@]}"
 pardem_finish

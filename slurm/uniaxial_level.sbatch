@@ -16,8 +16,8 @@ PARDEM_MODULES=({{MODULES}})
 PARDEM={{PARDEM}}
 CONFIG={{CONFIG}}
 SETS=({{SETS}})
-# the uniaxial stages do not checkpoint: a requeue after the signal starts the level again
-: "${PARDEM_MAX_REQUEUES:=1}"
+# the stages checkpoint on the signal: a requeued level continues from its checkpoint
+: "${PARDEM_MAX_REQUEUES:=20}"
 
 {{COMMON}}
 
@@ -26,6 +26,10 @@ pardem_setup
 RUN_DIR=$PARDEM_RUN_DIR
 LEVEL=$SLURM_ARRAY_TASK_ID
 if [ -f "$RUN_DIR/level_$LEVEL/result.json" ]; then pardem_log "level $LEVEL already done"; exit 0; fi
+ARGS=(run "$CONFIG" --out "$RUN_DIR" --level "$LEVEL" "${SETS[@]}")
+if ls -d "$RUN_DIR/level_$LEVEL"/checkpoints/step* 2>/dev/null | grep -qv '\.tmp$'; then
+    ARGS+=(--restart "$RUN_DIR")          # continue the interrupted level
+fi
 pardem_choose_launcher
-pardem_step "$PARDEM" run "$CONFIG" --out "$RUN_DIR" --level "$LEVEL" "${SETS[@]}"
+pardem_step "$PARDEM" "${ARGS[@]}"
 pardem_finish
