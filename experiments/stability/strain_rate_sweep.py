@@ -14,7 +14,7 @@ level. Strain rate = platen speed / sample height at the platen's first contact.
   number I = γ̇ d / √(P/ρ) against the rate; the quasi-static limit I = 1e-3 is marked.
 
     python experiments/stability/strain_rate_sweep.py --out runs/stability/rate
-           [--confined-rates 0.05,0.2,1,5] [--unconfined-rates 0.05,0.2,1,2,5,10,20,60] [--dt-fraction 0.1]
+           [--confined-rates 0.02,0.05,0.2,1,5] [--unconfined-rates 0.05,0.2,1,2,5,10,20,60] [--dt-fraction 0.1]
 
 Writes strain_rate_sweep.csv / .json, speed_accuracy_rate.png, rate_strength.png (σ_u and max I
 against strain rate) and curves_rate.png. Finished cases are reused.
@@ -56,7 +56,7 @@ def main(argv=None):
     ap.add_argument("--preset", default=str(common.TINY))
     ap.add_argument("--level", type=float, default=8.0, help="consolidation stress σ1 (kPa)")
     ap.add_argument("--dt-fraction", type=float, default=0.1)
-    ap.add_argument("--confined-rates", default="0.05,0.2,1,5")
+    ap.add_argument("--confined-rates", default="0.02,0.05,0.2,1,5")
     ap.add_argument("--unconfined-rates", default="0.05,0.2,1,2,5,10,20,60")
     ap.add_argument("--out", default=str(common.ROOT / "runs" / "stability" / "rate"))
     args = ap.parse_args(argv)
@@ -76,7 +76,8 @@ def main(argv=None):
     for rate in (float(x) for x in args.confined_rates.split(",") if x):
         v = rate * h_c
         # from 1/s on the unloading lasts a few thousand steps: record every 40 steps to resolve it
-        sets = base + [f"uniaxial.confined_speed={v}"] + (["uniaxial.measure_interval=40"] if rate >= 1 else [])
+        sets = base + [f"uniaxial.confined_speed={v}"] + (["uniaxial.measure_interval=40"] if rate >= 1 else []) \
+            + ([f"uniaxial.stage_max_time={0.4 / rate + 2:.3g}"] if 0.4 / rate + 2 > 8.0 else [])   # strain ~0.2 + margin
         r = common.run_case(out / f"confined_{rate:g}", sets, preset)
         r.update(stage="confined", rate_1_s=rate, speed_mm_s=v * 1e3, dir=str(out / f"confined_{rate:g}"))
         rows.append(r)
