@@ -44,6 +44,15 @@ def _verdict_dt(frac: float) -> str:
             f"without any instability being detected; the overlap check fires only near 0.9 T_c)")
 
 
+def dt_warning(dt: float, frac: float) -> str | None:
+    """The warning a run prints before its first step when Δt (s) is ``frac`` T_c > DT_WARN, else None."""
+    if frac <= DT_WARN:
+        return None
+    return (f"time step {dt:.3g} s is {frac:.2f} T_c (> {DT_WARN} T_c): expect wrong results; the "
+            f"time-step study (experiments/stability) saw paired spheres collapse at 0.5 T_c without any "
+            f"instability being detected")
+
+
 def inertial_number(speed, height, d, stress, density) -> float:
     """I = γ̇ d / √(P/ρ) with γ̇ = v/H (SPEC §3)."""
     return (speed / height) * d / math.sqrt(stress / density)

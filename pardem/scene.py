@@ -259,9 +259,8 @@ def run_scene(cfg: dict, out_dir: str, steps=None, until=None, comm=None, overwr
         s = cfg["simulation"]
         dt, frac = sim.set_time_step(dt=s.get("dt"), fraction=s.get("dt_fraction"))
         sim.setup()          # decomposition and ghost-layer checks happen here, before any step
-    warnings = []
-    if frac > 0.5:
-        warnings.append(f"time step {dt:.3g} s is {frac:.2f} T_c (> 0.5 T_c): expect inaccurate or unstable results")
+    from pardem.check import dt_warning
+    warnings = [w for w in [dt_warning(dt, frac)] if w]
     if rank == 0:
         os.makedirs(out_dir, exist_ok=True)
         with open(os.path.join(out_dir, "config.resolved.toml"), "w") as fh:

@@ -59,6 +59,17 @@ def test_run_command_writes_summary_and_resolved_config(tmp_path):
     assert again.returncode == 2 and "--overwrite" in again.stderr
 
 
+def test_run_warns_before_the_first_step_when_the_time_step_is_too_large(tmp_path):
+    from pardem.check import DT_WARN
+    args = ["run", "experiments/examples/rainfall_mould.toml", "--steps", "10", "--set", "insert.0.count=20",
+            "--set", "insert.0.batch=20"]
+    r = _pardem(*args, "--out", str(tmp_path / "big"), "--set", f"simulation.dt_fraction={DT_WARN + 0.05}")
+    assert r.returncode == 0, r.stderr
+    assert f"T_c (> {DT_WARN} T_c): expect wrong results" in r.stderr
+    r = _pardem(*args, "--out", str(tmp_path / "ok"), "--set", f"simulation.dt_fraction={DT_WARN}")
+    assert r.returncode == 0 and "expect wrong results" not in r.stderr, r.stderr
+
+
 def test_run_command_bad_config_is_one_line(tmp_path):
     r = _pardem("run", "experiments/examples/rainfall_mould.toml", "--out", str(tmp_path / "x"),
                 "--set", "contacts.0.k2=10")

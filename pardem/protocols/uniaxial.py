@@ -253,12 +253,14 @@ def _describe(m: dict) -> str:
 
 
 def _warn_inertial(recorder, stage, rank):
-    rows = [r for r in recorder.stage_rows(stage) if r["sigma_top_kPa"] > 0.05 * max(
+    """Largest inertial number of a stage's rows above STRESS_FLOOR of its peak stress; warns above the limit."""
+    from pardem.check import INERTIAL_LIMIT, STRESS_FLOOR
+    rows = [r for r in recorder.stage_rows(stage) if r["sigma_top_kPa"] > STRESS_FLOOR * max(
         [q["sigma_top_kPa"] for q in recorder.stage_rows(stage)] + [0.0])]
     worst = max((r["inertial_number"] for r in rows), default=0.0)
-    if worst > 1e-3 and rank == 0:
-        print(f"pardem: warning: stage '{stage}' reached inertial number {worst:.2e} > 1e-3: not quasi-static "
-              f"(SPEC §3); lower the platen speed or the density scaling", file=sys.stderr)
+    if worst > INERTIAL_LIMIT and rank == 0:
+        print(f"pardem: warning: stage '{stage}' reached inertial number {worst:.2e} > {INERTIAL_LIMIT:g}: not "
+              f"quasi-static (SPEC §3); lower the platen speed or the density scaling", file=sys.stderr)
     return worst
 
 
@@ -280,8 +282,11 @@ def run_fill_and_loading(test: UniaxialTest, out_dir: str, recorder: SeriesRecor
     else:
         test.scene.insert_due()
         s = test.cfg["simulation"]
-        sim.set_time_step(dt=s.get("dt"), fraction=s.get("dt_fraction"))
+        dt, frac = sim.set_time_step(dt=s.get("dt"), fraction=s.get("dt_fraction"))
         sim.setup()
+        from pardem.check import dt_warning
+        if dt_warning(dt, frac) and sim.domain.rank == 0:
+            print(f"pardem: warning: {dt_warning(dt, frac)}", file=sys.stderr)
     test.vars = P.state
     interval = uni["measure_interval"]
     settle = SettleMonitor(uni["settle_ke_pe"], window=5, z_tolerance=uni["settle_z_tolerance"],
@@ -307,6 +312,10 @@ def run_fill_and_loading(test: UniaxialTest, out_dir: str, recorder: SeriesRecor
                            check_interval=200, record_interval=interval))]
     if results[0].reason == "unstable":
         return results, [], float("nan"), P.elapsed()
+    if results[0].reason != "condition" and sim.domain.rank == 0:
+        print(f"pardem: warning: the fill did not settle within uniaxial.settle_max_time = {uni['settle_max_time']} s "
+              f"(KE/PE {settle.ke_pe:.2e}, target {uni['settle_ke_pe']:g}); loading starts from a moving bed. "
+              f"Raise settle_max_time, or lower the time step if KE/PE stays high", file=sys.stderr)
     levels = uni["levels_kPa"]
     v = uni["confined_speed"]
 
