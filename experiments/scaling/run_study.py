@@ -12,7 +12,9 @@ and writes, under ``<out>/<case>/``:
 * ``study.csv`` (and ``study.json``): one row per size and rule: particle count, time step (s),
   wall time (s), σ_u (kPa), its relative error, the confined-curve RMS (kPa), porosity after
   unloading, coordination number and unconfined strain at the σ_u peak (a peak at
-  ``uniaxial.unconfined_max_strain`` means the stage ended before σ_u was reached);
+  ``uniaxial.unconfined_max_strain`` means the stage ended before σ_u was reached), and the
+  relative difference of the unconfined stress from the reference's at 2, 5 and 10 % strain
+  (empty where a run's stage ended before);
 * ``cost_by_size.csv``: wall time (s, mean and range over the rules) and particle count per size;
 * ``speed_accuracy.png``: wall time (x) against |σ_u error| (y), one point per size and rule;
 * ``cost_vs_size.png``: wall time and particle count against particle radius;
@@ -47,6 +49,7 @@ ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 PRESET = ROOT / "experiments" / "scaling" / "reference.toml"
 REFERENCE_MM = 2.0
+UNCONFINED_STRAINS_PCT = (2, 5, 10)     # unconfined strains (%) at which the σ–ε curves are also compared
 
 CASES = {
     "cohesionless": ["contacts.0.f0=0.0", "contacts.0.kadh=0.0"],
@@ -156,7 +159,15 @@ def compare(results):
     """Adds ``sigma_u_error`` (relative) and ``confined_rms_kPa`` to every row, against the reference."""
     ref = next(r for r in results if r["rule"] == "reference")
     e_ref, s_ref = confined_curve(ref["out"])
+    u_ref = unconfined_series(ref["out"])
     for r in results:
+        u = unconfined_series(r["out"])
+        for pct in UNCONFINED_STRAINS_PCT:        # the whole unconfined curve, not only its maximum
+            e = pct / 100
+            ok = u["strain"].size and u["strain"].max() >= e and u_ref["strain"].max() >= e
+            r[f"unconfined_{pct}pct_error"] = float(np.interp(e, u["strain"], u["sigma"])
+                                                    / np.interp(e, u_ref["strain"], u_ref["sigma"]) - 1) \
+                if ok else float("nan")
         r["sigma_u_error"] = (r["sigma_u_kPa"] - ref["sigma_u_kPa"]) / ref["sigma_u_kPa"]
         e, s = confined_curve(r["out"])
         grid = e_ref[(e_ref >= e.min()) & (e_ref <= e.max())] if e.size else e_ref[:0]
@@ -247,12 +258,14 @@ def write_tables(results, base):
         json.dump(results, fh, indent=1)
     with open(os.path.join(base, "study.csv"), "w") as fh:
         fh.write("radius_mm,rule,bodies,dt_s,wall_time_s,sigma1_kPa,sigma_u_kPa,sigma_u_error,confined_rms_kPa,"
-                 "porosity_after_unloading,coordination_at_peak,strain_at_peak\n")
+                 "porosity_after_unloading,coordination_at_peak,strain_at_peak,"
+                 + ",".join(f"unconfined_{p}pct_error" for p in UNCONFINED_STRAINS_PCT) + "\n")
         for r in results:
             fh.write(f"{r['radius_mm']},{r['rule']},{r['bodies']},{r['dt_s']:.4g},{r['wall_time_s']:.1f},"
                      f"{r['sigma1_kPa']:.4g},{r['sigma_u_kPa']:.4g},{r['sigma_u_error']:.4f},"
                      f"{r['confined_rms_kPa']:.4g},{r['porosity_after_unloading']:.4f},"
-                     f"{r['coordination_at_peak']:.3f},{r['strain_at_peak']:.4f}\n")
+                     f"{r['coordination_at_peak']:.3f},{r['strain_at_peak']:.4f},"
+                     + ",".join(f"{r[f'unconfined_{p}pct_error']:.4f}" for p in UNCONFINED_STRAINS_PCT) + "\n")
             print(f"R = {r['radius_mm']:4.2f} mm {r['rule']:16s} N = {r['bodies']:6d} wall {r['wall_time_s']:7.1f} s "
                   f"sigma_u {r['sigma_u_kPa']:8.3f} kPa  error {r['sigma_u_error']:+.3f}  "
                   f"confined RMS {r['confined_rms_kPa']:.3g} kPa")
