@@ -69,7 +69,7 @@ def run(preset, out_root, d, ratio, overrides):
     return {"D0_over_d": ratio, "D0_m": ratio * d, "arched": s["arched"], "discharged_bodies": s["discharged_bodies"],
             "bodies": s["bodies"], "flow_rate_kg_s": s["flow_rate_kg_s"], "bulk_density_kg_m3": s["bulk_density_kg_m3"],
             "bottom_stress_at_open_Pa": s.get("bottom_stress_at_open_Pa", float("nan")),
-            "wall_time_s": s["wall_time_s"]}
+            "wall_time_s": s["wall_time_s"], "curve": s["discharge_curve"]}
 
 
 def flow_function_line(path):
@@ -129,7 +129,7 @@ def main(argv=None):
         result["jenike"] = {"H": 2.0, "rho_b_kg_m3": rho_b, "sigma1_Pa": s1, "sigma_c_Pa": sc, "B_crit_m": B,
                             "B_crit_over_d": B / d, "flow_function": {"a_kPa": ff[0], "b": ff[1],
                                                                       "sigma1_kPa": ff[2], "sigma_u_kPa": ff[3],
-                                                                      "file": a.flow_function}}
+                                                                      "file": os.path.relpath(a.flow_function, ROOT)}}
         print(f"critical orifice (runs): {lo * d * 1e3:.1f} mm < B < {hi * d * 1e3:.1f} mm "
               f"({lo:g} < B/d < {hi:g})")
         print(f"Jenike-style: sigma_c = {ff[0]:.3g} + {ff[1]:.3g} sigma1 (kPa); sigma1 = {s1:.0f} Pa -> "
@@ -137,6 +137,7 @@ def main(argv=None):
     else:
         print(f"arching_bisection: no flow function at {a.flow_function}; Jenike estimate skipped")
     os.makedirs(a.results, exist_ok=True)
+    curves = {r["D0_over_d"]: r.pop("curve") for r in rows}
     with open(os.path.join(a.results, "arching.json"), "w") as fh:
         json.dump(result, fh, indent=2)
     with open(os.path.join(a.results, "arching.csv"), "w", newline="") as fh:
@@ -144,7 +145,30 @@ def main(argv=None):
         w.writeheader()
         for r in sorted(rows, key=lambda r: r["D0_over_d"]):
             w.writerow(r)
+    _plot(rows, curves, result, os.path.join(a.results, "arching.png"))
     return 0
+
+
+def _plot(rows, curves, result, path):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(6.5, 4.3))
+    for r in sorted(rows, key=lambda r: r["D0_over_d"]):
+        c = curves[r["D0_over_d"]]
+        ax.plot(c["time_s"], c["mass_kg"], "-" if not r["arched"] else "--",
+                label=f"D0/d = {r['D0_over_d']:g}: {'arched' if r['arched'] else 'flows'}")
+    ax.set_xlabel("time since opening (s)")
+    ax.set_ylabel("discharged mass (kg)")
+    lo, hi = result["bracket_D0_over_d"]
+    title = f"cohesive silo: critical orifice between {lo:g} d and {hi:g} d"
+    if "jenike" in result:
+        title += f" (Jenike-style {result['jenike']['B_crit_over_d']:.1f} d)"
+    ax.set_title(title, fontsize=10)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 if __name__ == "__main__":
