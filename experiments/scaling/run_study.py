@@ -194,10 +194,12 @@ def charts(results, out):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    colour = {name: f"C{i}" for i, name in enumerate(RULES)}
     for rule in sorted({r["rule"] for r in results} - {"reference"}):
         pts = sorted((r["wall_time_s"], abs(r["sigma_u_error"]), r["radius_mm"]) for r in results if r["rule"] == rule)
         style = "k^" if rule.startswith("reference") else ("x" if "_seed" in rule else "o-")
-        ax.plot([p[0] for p in pts], [p[1] for p in pts], style,
+        kw = {} if rule.startswith("reference") else {"color": colour[rule.split("_seed")[0]]}
+        ax.plot([p[0] for p in pts], [p[1] for p in pts], style, **kw,
                 label=f"2 mm reference, {rule[10:]}" if rule.startswith("reference") else rule)
         for p in pts:
             ax.annotate(f"{p[2]:g} mm", (p[0], p[1]), fontsize=7)
