@@ -43,6 +43,16 @@ def test_plane_orifice_and_disk():
     assert d == pytest.approx(0.05) and nx == pytest.approx(1.0)
     assert wall_overlap(PLANE, g, 0, 0, 0, 3.5, 0.0, 0.05, 0.1)[0] == 0.0       # beyond the disk
     assert wall_overlap(PLANE, g, 0, 0, 1.0, 2.0, 0.0, 1.05, 0.1)[0] == pytest.approx(0.05)  # moved wall
+    # a sphere that passed the orifice and slid outward under the plate touches the rim edge,
+    # never the face above it (was: face contact with an overlap of r - d > r)
+    r = 0.1
+    for x, z in ((1.05, -0.03), (0.98, -0.045), (1.2, -0.02)):
+        d, nx, ny, nz = wall_overlap(PLANE, g, 0, 0, 0, x, 0.0, z, r)
+        rim = math.hypot(x - 1.0, z)
+        assert d == pytest.approx(max(0.0, r - rim), abs=1e-15), (x, z)
+        if d > 0:
+            assert (nx, nz) == pytest.approx(((1.0 - x) / rim, -z / rim))
+    assert wall_overlap(PLANE, g, 0, 0, 0, 2.0, 0.0, -0.03, r)[0] == 0.0         # under the plate, far from the rim
 
 
 def _bed(n=1, k=1000.0):

@@ -9,8 +9,8 @@ particle–particle normal from i towards j), so one force law serves both.
 
 * ``PLANE``: point p, unit normal (pointing into the particle side), disk
   radius (0 = infinite; contacts whose foot point lies beyond it are
-  ignored), hole radius (a circular orifice around p; spheres over the hole
-  touch its rim edge only). A plane is one-sided: spheres whose centre is more
+  ignored), hole radius (a circular orifice around p; spheres over the hole,
+  and spheres whose centre is behind a plate with a hole, touch its rim edge only). A plane is one-sided: spheres whose centre is more
   than half a radius behind it are ignored (they fell through an orifice).
 * ``CYLINDER``: inside of a cylinder (mould, silo): point p on the axis, unit
   axis a, radius R_c, axial range [h_lo, h_hi] measured from p.
@@ -59,8 +59,10 @@ def wall_overlap(wtype, geom, sx, sy, sz, cx, cy, cz, radius):
         if disk > 0.0 and rho > disk:
             return 0.0, 0.0, 0.0, 0.0
         hole = geom[7]
-        if hole > 0.0 and rho < hole:
-            # contact with the orifice rim: nearest point of the rim circle
+        if hole > 0.0 and (rho < hole or d < 0.0):
+            # contact with the orifice rim: nearest point of the rim circle; also for a centre
+            # behind the plate (a sphere that passed the orifice and slid outward under it touches
+            # the rim edge, never the face it came through)
             if rho < 1e-300:
                 return 0.0, 0.0, 0.0, 0.0
             ex = hole * qx / rho - rx
