@@ -670,6 +670,11 @@ class Simulation:
         if self._ready:
             self.wall_active[k] = bool(active)
 
+    @property
+    def rebuild_pending(self) -> bool:
+        """Whether the next step starts with a neighbour rebuild forced by a scene change (periodicity)."""
+        return bool(self._needs_rebuild)
+
     def set_periodic(self, axis: int, periodic: bool):
         """Switch periodicity of an axis on or off during a run (forces a rebuild)."""
         self.periodic[axis] = bool(periodic)

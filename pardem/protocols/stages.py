@@ -216,7 +216,7 @@ class ProtocolRun:
         # what the next sim.run does first: after bodies were removed, rebuild and re-evaluate the
         # forces (without committing history), so the checkpoint holds the state the next step starts from
         sim.setup()
-        if sim.domain.max(int(sim._needs_rebuild)):
+        if sim.domain.max(int(sim.rebuild_pending)):
             return     # a rebuild pending with valid forces (periodicity switched): checkpoint at the next check
         path = self._write(k, stage, counters)
         if signalled:
