@@ -80,19 +80,8 @@ def fsum_gathered(parts, counts, out, work):
                 plain += x
                 if not math.isfinite(x):
                     finite = False
-                i = 0
-                for m in range(n):
-                    y = work[m]
-                    if abs(x) < abs(y):
-                        x, y = y, x
-                    hi = x + y
-                    lo = y - (hi - x)
-                    if lo != 0.0:
-                        work[i] = lo
-                        i += 1
-                    x = hi
-                work[i] = x
-                n = i + 1
+                # exact: work holds at most one component per term added, so it never fills up
+                n = expansion_add(work, n, x)
         if not finite:
             out[k] = plain
             continue
