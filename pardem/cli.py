@@ -180,8 +180,12 @@ def _args_collect(p):
 
 
 def _cmd_collect(args):
+    from pardem.comm import SerialComm
     from pardem.protocols.uniaxial import collect
-    out = collect(args.dirs, plot=True, measured=args.measured)
+    try:
+        out = collect(args.dirs, plot=True, measured=args.measured)
+    except ValueError as exc:                  # ConfigError: a bad --measured file, nothing written
+        return _user_error(exc, SerialComm())
     for r in out["flow_function"]:
         print(f"sigma1 = {r['sigma1_kPa']:.1f} kPa  sigma_u = {r['sigma_u_kPa']:.2f} kPa")
     if out["missing_levels"]:

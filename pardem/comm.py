@@ -3,7 +3,7 @@
 This is the one module outside ``pardem.decomposition`` and ``pardem.io`` that
 may import mpi4py.  Everything else asks ``get_comm()`` for an object with
 ``rank``, ``size``, ``allreduce_sum/max/min``, ``bcast``, ``barrier``,
-``exscan_sum``, ``abort`` and ``mpi_comm`` (the mpi4py communicator or None).
+``exscan_sum``, ``abort``, ``split``/``free`` and ``mpi_comm`` (the mpi4py communicator or None).
 ``SerialComm`` has the same interface and needs no mpi4py; it is used when
 mpi4py cannot be imported or when the environment sets ``PARDEM_SERIAL=1``.
 """
@@ -40,6 +40,13 @@ class SerialComm:
     def abort(self, code=1):
         sys.stderr.flush()
         os._exit(code)
+
+    def split(self, color: int):
+        """The communicator of the ranks with the same ``color``: this one rank."""
+        return self
+
+    def free(self):
+        pass
 
 
 class MPIComm:
@@ -85,6 +92,16 @@ class MPIComm:
         sys.stdout.flush()
         sys.stderr.flush()
         self.mpi_comm.Abort(code)
+
+    def split(self, color: int):
+        """A wrapper of the sub-communicator of the ranks with the same ``color`` (collective),
+        ranks in the order of this one."""
+        return MPIComm(self.mpi_comm.Split(int(color), self.rank))
+
+    def free(self):
+        """Release a communicator made by :meth:`split`."""
+        if self.mpi_comm is not self._MPI.COMM_WORLD:
+            self.mpi_comm.Free()
 
 
 def get_comm(mpi_comm=None):

@@ -838,3 +838,18 @@ class Simulation:
         self._stats[:] = scalars["stats"]
         self._needs_rebuild = False
         self._forces_valid = True
+        self._contact_measures_at_restore()
+
+    def _contact_measures_at_restore(self):
+        """Pair overlaps and normal forces (read by measurements: coordination number, tensile
+        forces) at the restored state, evaluated into scratch copies so that the restored
+        forces, torques, contact history and statistics stay exactly as checkpointed."""
+        v = self.verlet
+        if v is None or v.n == 0:
+            return
+        pair_forces(v.pair_i, v.pair_j, v.pair_shift, v.n, self._box_len, self.n_elem_owned,
+                    self.elem_pos, self.elem_radius, self.elem_body, self.elem_material,
+                    self.body_pos, self.body_vel, self.body_omega, self.body_mass, self.body_inertia_scalar,
+                    self.mat_row, self.params, self.pair_history.copy(), self.dt,
+                    np.zeros_like(self.body_force), np.zeros_like(self.body_torque), self.pair_overlap,
+                    self.pair_fn, self._stats.copy(), self._pp_fast_row, self._pp_spheres)

@@ -15,6 +15,8 @@ def test_serial_comm_interface():
     assert c.bcast({"k": 1}) == {"k": 1}
     assert c.exscan_sum(7) == 0
     c.barrier()
+    assert c.split(3) is c
+    c.free()
 
 
 def test_pardem_serial_env_forces_serial(monkeypatch):

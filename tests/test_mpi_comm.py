@@ -21,3 +21,19 @@ def test_mpi_comm_collectives():
     assert c.bcast({"from": r} if r == 0 else None) == {"from": 0}
     assert c.exscan_sum(5 + r) == (0 if r == 0 else 5)
     c.barrier()
+
+
+@pytest.mark.mpi(n=2)
+def test_split_gives_one_rank_groups_and_free():
+    """comm.split(colour): the ranks of one colour (here each rank alone), collectives inside the group only."""
+    from pardem.comm import get_comm
+
+    c = get_comm()
+    sub = c.split(c.rank)
+    assert sub.size == 1 and sub.rank == 0
+    assert sub.allreduce_sum(c.rank + 1) == c.rank + 1        # not summed over the other rank
+    sub.free()
+    same = c.split(0)
+    assert same.size == 2 and same.rank == c.rank and same.allreduce_sum(1) == 2
+    same.free()
+    assert c.allreduce_sum(1) == 2                           # the parent is untouched

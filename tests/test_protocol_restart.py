@@ -133,3 +133,30 @@ def test_signal_on_one_rank_stops_all_ranks_and_continues_bitwise(mpi_tmp_path, 
     sa, sb = _json(a / "summary.json"), _json(b / "summary.json")
     assert sb == sa and sa["ranks"] == 2
     assert (b / "series.csv").read_text() == (a / "series.csv").read_text()
+
+
+@pytest.mark.mpi(n=2, timeout=600)
+def test_level_groups_interrupted_on_one_rank_continue_bitwise(mpi_tmp_path, capsys, signal_after):
+    """2 ranks, 2 levels side by side (one per rank): SIGUSR1 reaches rank 1 during its level; rank 1
+    checkpoints, rank 0 finishes its level; both exit 75; the restart keeps level 0, continues level 1
+    and equals the uninterrupted run."""
+    import mpi_helper as mh
+    short = ["--set", "uniaxial.unconfined_max_strain=0.03"]
+    a, b = mpi_tmp_path / "A", mpi_tmp_path / "B"
+    assert cli.main(["run", UNIAXIAL, "--out", str(a), *short]) == 0
+    if mh.world_rank() == 1:
+        signal_after(44000)          # loading ends at step 39 400; level 1 (rank 1) is then relaxing
+    assert cli.main(["run", UNIAXIAL, "--out", str(b), *short]) == 75
+    err = capsys.readouterr().err
+    if mh.world_rank() == 1:
+        assert "received SIGUSR1 in stage 'relax'" in err, err
+    else:
+        assert "a level on another rank group was interrupted" in err and "--restart" in err, err
+    assert (b / "level_0" / "result.json").exists() and not (b / "level_1" / "result.json").exists()
+    assert cli.main(["run", UNIAXIAL, "--out", str(b), *short, "--restart", str(b)]) == 0
+    if mh.world_rank() != 0:
+        return
+    for f in ("level_0/result.json", "level_1/result.json"):
+        assert _json(b / f) == _json(a / f), f
+    assert (b / "level_1" / "series.csv").read_text() == (a / "level_1" / "series.csv").read_text()
+    assert _json(b / "summary.json")["flow_function"] == _json(a / "summary.json")["flow_function"]

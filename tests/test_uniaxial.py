@@ -103,11 +103,83 @@ def test_unstable_run_keeps_data_and_names_the_cause(tmp_path):
     assert (out / "loading_series.csv").exists() and (out / "summary.json").exists()
 
 
-def test_two_ranks_exit_zero_and_same_levels(tmp_path):
-    """`mpirun -n 2 pardem run PRESET` (what make run does) succeeds on every rank."""
+def test_two_ranks_levels_side_by_side_equal_one_rank(tiny_run, tmp_path):
+    """`mpirun -n 2 pardem run PRESET` (what make run does): the fill and loading on both ranks, then
+    one level per rank; every level's results equal the 1-rank run's exactly (rank invariance)."""
     import mpi_helper as mh
     out = tmp_path / "two"
     r = subprocess.run(mh.mpirun_cmd(2) + [sys.executable, "-m", "pardem.cli", "run", str(TINY), "--out", str(out)],
                        capture_output=True, text=True, cwd=ROOT, timeout=900, env=mh.mpi_env())
     assert r.returncode == 0, r.stderr
-    assert len(json.loads((out / "summary.json").read_text())["flow_function"]) == 2
+    assert "level 0 on rank 0; level 1 on rank 1" in r.stdout
+    assert json.loads((out / "summary.json").read_text())["ranks"] == 2
+    for k in (0, 1):
+        one = json.loads((tiny_run[0] / f"level_{k}" / "result.json").read_text())
+        two = json.loads((out / f"level_{k}" / "result.json").read_text())
+        for key in ("sigma_u_kPa", "porosity_after_unloading", "coordination_at_peak", "strain_at_peak",
+                    "stress_drop_after_peak", "coordination_drop_after_peak"):
+            assert two[key] == one[key], (k, key)
+        assert [s["steps"] for s in two["stages"]] == [s["steps"] for s in one["stages"]]
+
+
+@pytest.mark.parametrize("levels,ranks,expected", [
+    (5, 2, [[([0], [0, 2]), ([1], [1, 3])], [([0, 1], [4])]]),
+    (2, 2, [[([0], [0]), ([1], [1])]]),
+    (1, 4, [[([0, 1, 2, 3], [0])]]),
+    (3, 1, [[([0], [0, 1, 2])]]),
+    (2, 5, [[([0, 1, 2], [0]), ([3, 4], [1])]]),
+])
+def test_level_schedule(levels, ranks, expected):
+    """Whole rounds of one level per rank, then the rest on equal shares of the ranks; every rank in
+    exactly one group of each phase and every level run once."""
+    from pardem.protocols.uniaxial import level_schedule
+    phases = level_schedule(levels, ranks)
+    assert phases == expected
+    for phase in phases:
+        assert sorted(r for ranks_, _ in phase for r in ranks_) == list(range(ranks))
+    assert sorted(p for phase in phases for _, ps in phase for p in ps) == list(range(levels))
+    assert level_schedule(levels, ranks, parallel=False) == [[(list(range(ranks)), list(range(levels)))]]
+
+
+def test_stop_well_past_peak_confirmed_by_coordination(tiny_run):
+    """The unconfined stage ends at a 10 % stress drop with Z below its peak value, or at the strain limit."""
+    raw = _raw()
+    limit = raw["uniaxial"].get("unconfined_max_strain", 0.08)
+    for k in (0, 1):
+        res = json.loads((tiny_run[0] / f"level_{k}" / "result.json").read_text())
+        series = [l.split(",") for l in (tiny_run[0] / f"level_{k}" / "series.csv").read_text().splitlines()]
+        head, rows = series[0], [r for r in series[1:] if r[series[0].index("stage")] == "unconfined"]
+        strain = [float(r[head.index("strain")]) for r in rows]
+        if strain[-1] < limit - 1e-3:      # ended by the criterion: dropped and confirmed
+            assert res["stress_drop_after_peak"] >= 0.1 and res["coordination_drop_after_peak"] > 0
+        sig = [float(r[head.index("sigma_top_kPa")]) for r in rows]
+        assert 0.95 * res["sigma_u_kPa"] <= max(sig) <= res["sigma_u_kPa"]     # sampled less often
+
+
+def test_measured_overlay_and_bad_measured_files(tiny_run, tmp_path):
+    """`pardem collect DIR --measured CSV` draws measured points over the flow function; a file without
+    the columns, with a non-number or missing is refused with one line naming it, before anything is written."""
+    import shutil
+    run = tmp_path / "run"
+    shutil.copytree(tiny_run[0], run)
+    good = tmp_path / "measured.csv"
+    good.write_text("sigma1_kPa,sigma_u_kPa,std_kPa\n4.0,1.1,0.1\n8.0,1.6,0.2\n")
+    before = (run / "plots" / "flow_function.png").read_bytes()
+    r = _pardem("collect", str(run), "--measured", str(good))
+    assert r.returncode == 0, r.stderr
+    assert (run / "plots" / "flow_function.png").read_bytes() != before      # redrawn with the overlay
+    bad_col = tmp_path / "bad_col.csv"
+    bad_col.write_text("sigma1,sigma_u\n4,1\n")
+    bad_val = tmp_path / "bad_val.csv"
+    bad_val.write_text("sigma1_kPa,sigma_u_kPa\n4.0,abc\n")
+    csv_before = (run / "flow_function.csv").read_text()
+    for path, fragment in ((bad_col, "has no column 'sigma1_kPa'"), (bad_val, "line 2: sigma_u_kPa = 'abc'"),
+                           (tmp_path / "none.csv", "no such file")):
+        r = _pardem("collect", str(run), "--measured", str(path))
+        assert r.returncode == 2 and "--measured" in r.stderr and fragment in r.stderr, r.stderr
+        assert len(r.stderr.strip().splitlines()) == 1
+    assert (run / "flow_function.csv").read_text() == csv_before
+    raw = _raw()
+    raw["uniaxial"]["measured_data"] = str(bad_col)
+    with pytest.raises(ConfigError, match=r"uniaxial.measured_data: .* has no column"):
+        expand(raw)

@@ -40,9 +40,9 @@ UNIAXIAL = {
     "confined_speed": ("num", 5e-3), "unconfined_speed": ("num", 2e-3), "levels_kPa": ("levels", None),
     "settle_ke_pe": ("num", 1e-5), "settle_z_tolerance": ("num", 0.05), "settle_max_time": ("num", 1.0),
     "relax_time": ("num", 0.1), "stage_max_time": ("num", 5.0), "unconfined_max_strain": ("num", 0.08),
-    "peak_drop": ("num", 0.25), "measure_interval": ("int", 500), "measured_data": ("str", None),
+    "peak_drop": ("num", 0.1), "measure_interval": ("int", 500), "measured_data": ("str", None),
     "fill_stress_kPa": ("num", 0.3), "geometry": ("str", "cylinder"), "box_size": ("num2", None),
-    "mould_height": ("num", None),
+    "mould_height": ("num", None), "parallel_levels": ("bool", True),
 }
 REQUIRED = ("species", "count", "platen_material", "levels_kPa")
 
@@ -83,6 +83,8 @@ def expand(raw: dict) -> tuple[dict, dict]:
                 "relax_time", "stage_max_time", "unconfined_max_strain", "peak_drop", "fill_stress_kPa"):
         _positive(uni.get(key), f"uniaxial.{key}")
     _positive(uni["count"], "uniaxial.count")
+    if uni.get("measured_data") is not None:
+        read_measured(uni["measured_data"], "uniaxial.measured_data")     # refused before any step
     _positive(uni.get("fill_height"), "uniaxial.fill_height")
     uni["levels_kPa"] = sorted(float(x) for x in uni["levels_kPa"])
     species = raw.get("species", {})
@@ -159,6 +161,38 @@ def expand(raw: dict) -> tuple[dict, dict]:
     raw.setdefault("run", {})
     cfg = validate(raw)
     return cfg, uni
+
+
+def read_measured(path: str, key: str) -> dict:
+    """Measured flow-function points to overlay: a CSV with a header naming ``sigma1_kPa`` and
+    ``sigma_u_kPa`` (kPa) and optionally ``std_kPa``; returns the columns as float arrays and a
+    ``label`` (the file name). Raises ConfigError naming ``key`` for a missing file, a missing
+    column or a value that is not a finite number."""
+    import csv
+    if not os.path.isfile(path):
+        raise ConfigError(f"{key}: no such file {path!r} (a CSV with columns sigma1_kPa,sigma_u_kPa[,std_kPa])")
+    with open(path, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    names = list(rows[0].keys()) if rows else []
+    for col in ("sigma1_kPa", "sigma_u_kPa"):
+        if col not in names:
+            raise ConfigError(f"{key}: {path} has no column {col!r} (columns: {', '.join(names) or 'none'}; "
+                              f"need sigma1_kPa,sigma_u_kPa[,std_kPa])")
+    cols = ["sigma1_kPa", "sigma_u_kPa"] + (["std_kPa"] if "std_kPa" in names else [])
+    out = {}
+    for col in cols:
+        vals = []
+        for n, r in enumerate(rows, start=2):
+            try:
+                v = float(r[col])
+            except (TypeError, ValueError):
+                v = math.nan
+            if not math.isfinite(v):
+                raise ConfigError(f"{key}: {path} line {n}: {col} = {r[col]!r} is not a number")
+            vals.append(v)
+        out[col] = np.array(vals)
+    out["label"] = os.path.basename(path)
+    return out
 
 
 class UniaxialTest:
@@ -423,10 +457,13 @@ def run_level(cfg, uni, comm, out_dir: str, level: dict, progress: StageProgress
         if m["sigma_top_kPa"] > peak["sigma"]:
             peak.update(sigma=m["sigma_top_kPa"], strain=m["strain"], Z=m["Z"], f_at=m["f_at_N"],
                         Z_nr=m["Z_no_rattlers"])
+        st["end"] = {"sigma": m["sigma_top_kPa"], "Z": m["Z"], "strain": m["strain"]}
         if m["strain"] >= uni["unconfined_max_strain"]:
             return True
+        # well past the peak: the stress has dropped by peak_drop, 0.5 % strain beyond the peak,
+        # confirmed by a drop of the coordination number below its value at the peak (SPEC §6.1)
         return (peak["sigma"] > 0 and m["sigma_top_kPa"] < (1 - uni["peak_drop"]) * peak["sigma"]
-                and m["strain"] > peak["strain"] + 0.005)
+                and m["strain"] > peak["strain"] + 0.005 and m["Z"] < peak["Z"])
 
     results.append(P.run(Stage("unconfined", past_peak, uni["stage_max_time"], enter=unconfined_enter,
                                progress=lambda _: (test.measure()["strain"] / uni["unconfined_max_strain"]
@@ -436,6 +473,7 @@ def run_level(cfg, uni, comm, out_dir: str, level: dict, progress: StageProgress
     eta_c = st["after"]["porosity"]
     residual_strain = st["after"]["strain"]
     f_at = peak.get("f_at", 0.0)
+    end = st.get("end", {"sigma": float("nan"), "Z": float("nan")})
     result = {
         "level": k, "sigma1_target_kPa": level["sigma1_target_kPa"], "sigma1_kPa": level["sigma1_kPa"],
         "sigma_u_kPa": peak["sigma"], "porosity_after_unloading": eta_c,
@@ -444,6 +482,9 @@ def run_level(cfg, uni, comm, out_dir: str, level: dict, progress: StageProgress
         "normalised_strength": peak["sigma"] * 1e3 * d**2 / f_at if f_at > 0 else float("nan"),
         "Z_times_solid_fraction": peak.get("Z", float("nan")) * (1 - eta_c),
         "bulk_plasticity": residual_strain / level["strain_at_sigma1"] if level["strain_at_sigma1"] else float("nan"),
+        # failure confirmation: stress and coordination drop from the peak to the end of the stage
+        "stress_drop_after_peak": 1 - end["sigma"] / peak["sigma"] if peak["sigma"] > 0 else float("nan"),
+        "coordination_drop_after_peak": peak.get("Z", float("nan")) - end["Z"],
         "max_inertial_number_unconfined": _warn_inertial(recorder, "unconfined", sim.domain.rank),
         "stages": [r.__dict__ for r in results],
         "messages": [r.message for r in results if r.message],
@@ -475,7 +516,11 @@ def _level_result_unstable(k, level, results, recorder, out_dir, sim) -> dict:
 
 
 def collect(out_dirs, plot=True, measured=None) -> dict:
-    """Gather level results (``level_*/result.json``) into the flow function; write CSV, JSON and plots."""
+    """Gather level results (``level_*/result.json``) into the flow function; write CSV, JSON and plots.
+
+    ``measured``: a CSV of measured points (:func:`read_measured`) drawn over the flow function."""
+    if measured is not None:
+        measured = read_measured(measured, "--measured")
     levels, fill, base = [], {}, out_dirs[0]
     for d in out_dirs:
         info_path = os.path.join(d, "fill.json")
@@ -574,11 +619,8 @@ def run_uniaxial(raw: dict, out_dir: str, comm=None, level=None, fill_only=False
             if not todo and level is not None:
                 raise ConfigError(f"--level {level}: no saved state for that level in {out_dir} "
                                   f"(levels saved: {[s['level'] for s in fill['saved']]})")
-        for lv in todo:
-            ldir = os.path.join(out_dir, f"level_{lv['level']}")
-            if restart is not None and os.path.exists(os.path.join(ldir, "result.json")):
-                continue                               # finished before the interruption
-            run_level(cfg, uni, comm, out_dir, lv, progress, stop, _part_restart(ldir, restart, rank))
+        _run_levels(cfg, uni, comm, out_dir, todo, progress, stop, restart,
+                    parallel=uni["parallel_levels"] and level is None)
     finally:
         stop.restore()
     if level is not None:
@@ -595,6 +637,68 @@ def run_uniaxial(raw: dict, out_dir: str, comm=None, level=None, fill_only=False
         with open(summary_path, "w") as fh:
             json.dump(summary, fh, indent=2)
     return summary
+
+
+def level_schedule(n_levels: int, size: int, parallel: bool = True) -> list[list[tuple[list[int], list[int]]]]:
+    """Which ranks run which levels: phases, each a list of groups ``(ranks, level positions)``.
+
+    The levels are independent branches from saved states and a run's results do not depend on
+    its rank count (ARCHITECTURE.md, "Determinism"), so levels can run side by side on
+    sub-communicators with the results they would have on all ranks: first whole rounds of one
+    level per rank, then the remaining ``n_levels mod size`` levels each on an equal share of the
+    ranks. A level on few ranks wastes less on communication than one on many (the limestone
+    mould on 2 ranks runs only 1.1–1.3 × faster than on 1). ``parallel=False``: every level on
+    all ranks, one after the other."""
+    everyone = list(range(size))
+    if not parallel or size == 1 or n_levels <= 1:
+        return [[(everyone, list(range(n_levels)))]] if n_levels else []
+    phases = []
+    whole = (n_levels // size) * size
+    if whole:
+        phases.append([([r], list(range(r, whole, size))) for r in range(size)])
+    rest = n_levels - whole
+    if rest:
+        phases.append([([q for q in everyone if q * rest // size == g], [whole + g]) for g in range(rest)])
+    return phases
+
+
+def _run_levels(cfg, uni, comm, out_dir, todo, progress, stop, restart, parallel):
+    """Run the levels ``todo`` (saved states) by :func:`level_schedule`; a group interrupted by a
+    signal stops after its checkpoint, the others finish their levels, then every rank raises
+    :class:`Interrupted` (the next ``--restart`` keeps finished levels and continues the rest)."""
+    from pardem.protocols.stages import Interrupted
+    rank = comm.rank if comm is not None else 0
+    size = comm.size if comm is not None else 1
+    for phase in level_schedule(len(todo), size, parallel):
+        g = next(i for i, (ranks, _) in enumerate(phase) if rank in ranks)
+        sub = comm if len(phase) == 1 else comm.split(g)
+        if len(phase) > 1 and rank == 0:
+            plan = "; ".join(f"level{'s' if len(p) > 1 else ''} {', '.join(str(todo[i]['level']) for i in p)} "
+                             f"on rank{'s' if len(r) > 1 else ''} {', '.join(map(str, r))}" for r, p in phase)
+            print(f"pardem: {plan} (side by side; progress shown for rank 0's group)", flush=True)
+        interrupted = None
+        for pos in phase[g][1]:
+            lv = todo[pos]
+            ldir = os.path.join(out_dir, f"level_{lv['level']}")
+            if restart is not None and os.path.exists(os.path.join(ldir, "result.json")):
+                continue                               # finished before the interruption
+            try:
+                run_level(cfg, uni, sub, out_dir, lv, progress, stop, _part_restart(ldir, restart, sub.rank))
+            except Interrupted as exc:
+                interrupted = exc
+                break
+        if len(phase) > 1:
+            stopped = comm.allreduce_max(1 if interrupted is not None else 0)
+            sub.free()
+            if stopped:
+                if interrupted is None:
+                    interrupted = Interrupted("a level on another rank group was interrupted; the levels "
+                                              f"finished here are kept{'; ' + _hint(out_dir)}", "")
+                    if sub.rank == 0:
+                        print(f"pardem: {interrupted}", file=sys.stderr, flush=True)
+                raise interrupted
+        elif interrupted is not None:
+            raise interrupted
 
 
 def _part_restart(part_dir: str, restart, rank: int):

@@ -95,10 +95,9 @@ def plot_all(base, dirs, levels, measured=None):
     fig, ax = plt.subplots(figsize=(6, 4.2))
     if levels:
         ax.plot([lv["sigma1_kPa"] for lv in levels], [lv["sigma_u_kPa"] for lv in levels], "o-", label="pardem")
-    if measured and os.path.exists(measured):
-        data = np.genfromtxt(measured, delimiter=",", names=True)
-        yerr = data["std_kPa"] if "std_kPa" in data.dtype.names else None
-        ax.errorbar(data["sigma1_kPa"], data["sigma_u_kPa"], yerr=yerr, fmt="s", color="0.3", label="measured")
+    if measured is not None:         # pardem.protocols.uniaxial.read_measured
+        ax.errorbar(measured["sigma1_kPa"], measured["sigma_u_kPa"], yerr=measured.get("std_kPa"), fmt="s",
+                    color="0.3", capsize=3, label=f"measured ({measured['label']})")
     ax.set_xlabel("consolidation stress σ1 (kPa)")
     ax.set_ylabel("unconfined strength σ_u (kPa)")
     ax.set_title("Flow function")
