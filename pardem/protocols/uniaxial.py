@@ -486,6 +486,7 @@ def run_level(cfg, uni, comm, out_dir: str, level: dict, progress: StageProgress
         "stress_drop_after_peak": 1 - end["sigma"] / peak["sigma"] if peak["sigma"] > 0 else float("nan"),
         "coordination_drop_after_peak": peak.get("Z", float("nan")) - end["Z"],
         "max_inertial_number_unconfined": _warn_inertial(recorder, "unconfined", sim.domain.rank),
+        "ranks": sim.domain.size,           # of this level's group (levels side by side: level_schedule)
         "stages": [r.__dict__ for r in results],
         "messages": [r.message for r in results if r.message],
     }
