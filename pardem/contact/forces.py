@@ -21,8 +21,9 @@ import math
 import numpy as np
 from numba import njit
 
-from pardem.contact.models import (EEPA, FRICTION_COULOMB, LINEAR, P_CHI, P_DAMP, P_F0, P_FRICTION_LIMIT, P_GAMMA_N,
-                                   P_GAMMA_T, P_K1, P_K2, P_KADH, P_KT, P_MODEL, P_MU, P_MU_ROLL, P_N, _pow,
+from pardem.contact.models import (EEPA, FRICTION_ADHESIVE, FRICTION_COULOMB, HERTZ, LINEAR, P_CHI, P_DAMP,
+                                   P_ESTAR, P_F0, P_FRICTION_LIMIT, P_GAMMA_N, P_GAMMA_T, P_GSTAR, P_HERTZ_BETA,
+                                   P_K1, P_K2, P_KADH, P_KT, P_MODEL, P_MU, P_MU_ROLL, P_N, _pow,
                                    eepa_hysteretic_force, normal_force, tangential_damping)
 from pardem.exact_sum import expansion_add
 from pardem.walls.geometry import wall_candidate, wall_overlap
@@ -541,18 +542,146 @@ def wall_forces_listed(list_elem, list_wall, n_list, elem_pos, elem_radius, elem
                        wall_type, wall_geom, wall_shift, wall_vel, wall_active, wall_material,
                        mat_row, params, wall_history, dt,
                        force, torque, wall_partials, wall_count, wall_contacts, stats, totals=True):
-    """:func:`wall_forces` over the first ``n_list`` candidates of :func:`build_wall_list`;
-    ``totals=False`` skips the exact wall-force expansions (forces on bodies are unchanged)."""
-    use_history = wall_history.shape[2] > 0
+    """:func:`wall_forces` over the first ``n_list`` candidates of :func:`build_wall_list`, with the
+    same results bit for bit; ``totals=False`` skips the exact wall-force expansions (forces on
+    bodies are unchanged).
+
+    The loop body is flat: the geometry (:func:`wall_overlap`, inlined) and the arithmetic of
+    :func:`resolve_contact` and :func:`normal_force` for a wall partner (R* = R_i, m* = m_i, no
+    rolling torque on the wall), in the same order, read straight from ``params`` and the 3-D
+    ``wall_history`` (no per-contact row or history views, no calls). The generic path
+    (:func:`wall_forces` through :func:`_wall_contact` and :func:`resolve_contact`) is the test
+    oracle (tests/test_wall_fast_path.py). Candidates are visited in list order (element, wall),
+    so each body receives its wall contributions in the order of :func:`wall_forces`."""
+    n_cols = wall_history.shape[2]
+    use_history = n_cols > 0
+    max_ratio = stats[STAT_MAX_OVERLAP_RATIO]
     for q in range(n_list):
         w = list_wall[q]
         if not wall_active[w]:
             continue
-        _wall_contact(list_elem[q], w, elem_pos, elem_radius, elem_body, elem_material,
-                      body_pos, body_vel, body_omega, body_mass, body_inertia,
-                      wall_type, wall_geom, wall_shift, wall_vel, wall_material,
-                      mat_row, params, wall_history, use_history, dt,
-                      force, torque, wall_partials, wall_count, wall_contacts, stats, totals)
+        i = list_elem[q]
+        r_i = elem_radius[i]
+        xi = elem_pos[i, 0]
+        yi = elem_pos[i, 1]
+        zi = elem_pos[i, 2]
+        delta, nx, ny, nz = wall_overlap(wall_type[w], wall_geom[w], wall_shift[w, 0], wall_shift[w, 1],
+                                         wall_shift[w, 2], xi, yi, zi, r_i)
+        if delta <= 0.0:
+            for c in range(n_cols):
+                wall_history[i, w, c] = 0.0
+            continue
+        b = elem_body[i]
+        ci = r_i - 0.5 * delta
+        ax = xi - body_pos[b, 0] + ci * nx
+        ay = yi - body_pos[b, 1] + ci * ny
+        az = zi - body_pos[b, 2] + ci * nz
+        wx = body_omega[b, 0]
+        wy = body_omega[b, 1]
+        wz = body_omega[b, 2]
+        vrx = body_vel[b, 0] + wy * az - wz * ay - wall_vel[w, 0]
+        vry = body_vel[b, 1] + wz * ax - wx * az - wall_vel[w, 1]
+        vrz = body_vel[b, 2] + wx * ay - wy * ax - wall_vel[w, 2]
+        r = mat_row[elem_material[i], wall_material[w]]
+        m_eff = body_mass[b]
+        vn = vrx * nx + vry * ny + vrz * nz
+        model = int(params[r, P_MODEL])
+        plastic_new = 0.0
+        if model == LINEAR:
+            kn = params[r, P_K1]
+            beta = params[r, P_DAMP] * math.sqrt(m_eff * kn) + params[r, P_GAMMA_N] * m_eff
+            fn = kn * delta + beta * vn
+            base = abs(fn)
+            k_t = params[r, P_KT]
+        elif model == HERTZ:
+            e_star = params[r, P_ESTAR]
+            sq = math.sqrt(r_i * delta)
+            fs = (4.0 / 3.0) * e_star * sq * delta
+            s_n = 2.0 * e_star * sq
+            c_n = -2.0 * math.sqrt(5.0 / 6.0) * params[r, P_HERTZ_BETA] * math.sqrt(s_n * m_eff)
+            fn = fs + c_n * vn
+            base = abs(fn)
+            k_t = 8.0 * params[r, P_GSTAR] * sq
+        else:
+            k1 = params[r, P_K1]
+            n_exp = params[r, P_N]
+            chi = params[r, P_CHI]
+            f0 = params[r, P_F0]
+            kadh = params[r, P_KADH]
+            plastic = wall_history[i, w, 3] if use_history else 0.0
+            f_hys, plastic_new, _br = eepa_hysteretic_force(delta, plastic, k1, params[r, P_K2], f0, kadh, n_exp, chi)
+            if n_exp == 1.0:
+                k_damp = k1
+            else:
+                d_floor = delta if delta > 1e-3 * r_i else 1e-3 * r_i
+                k_damp = n_exp * k1 * d_floor ** (n_exp - 1.0)
+            beta = params[r, P_DAMP] * math.sqrt(m_eff * k_damp)
+            fn = f_hys + beta * vn
+            if int(params[r, P_FRICTION_LIMIT]) == FRICTION_ADHESIVE:
+                base = f_hys - f0
+                if kadh != 0.0:
+                    base += kadh * _pow(delta, chi)
+                base = abs(base)
+            else:
+                base = abs(fn)
+            k_t = params[r, P_KT]
+        fx = -fn * nx
+        fy = -fn * ny
+        fz = -fn * nz
+        mu = params[r, P_MU]
+        if use_history:
+            wall_history[i, w, 3] = plastic_new
+            if mu > 0.0:
+                vtx = vrx - vn * nx
+                vty = vry - vn * ny
+                vtz = vrz - vn * nz
+                sx, sy, sz, sliding = tangential_spring(wall_history[i, w, 0], wall_history[i, w, 1],
+                                                        wall_history[i, w, 2], nx, ny, nz, vtx, vty, vtz,
+                                                        k_t, dt, mu * base)
+                if sliding:
+                    fx += sx
+                    fy += sy
+                    fz += sz
+                else:
+                    if model == HERTZ:
+                        beta_t = -2.0 * math.sqrt(5.0 / 6.0) * params[r, P_HERTZ_BETA] * math.sqrt(k_t * m_eff)
+                    else:
+                        beta_t = params[r, P_DAMP] * math.sqrt(m_eff * k_t) + params[r, P_GAMMA_T] * m_eff
+                    fx += sx - beta_t * vtx
+                    fy += sy - beta_t * vty
+                    fz += sz - beta_t * vtz
+                wall_history[i, w, 0] = sx
+                wall_history[i, w, 1] = sy
+                wall_history[i, w, 2] = sz
+        rix = 0.0
+        riy = 0.0
+        riz = 0.0
+        mu_r = params[r, P_MU_ROLL]
+        if mu_r > 0.0:
+            wmag = math.sqrt(wx * wx + wy * wy + wz * wz)
+            if wmag > 0.0:
+                t_i = mu_r * abs(fn) * r_i
+                cap = body_inertia[b] * wmag / dt
+                if t_i > cap:
+                    t_i = cap
+                rix = -t_i * wx / wmag
+                riy = -t_i * wy / wmag
+                riz = -t_i * wz / wmag
+        force[b, 0] += fx
+        force[b, 1] += fy
+        force[b, 2] += fz
+        torque[b, 0] += ay * fz - az * fy + rix
+        torque[b, 1] += az * fx - ax * fz + riy
+        torque[b, 2] += ax * fy - ay * fx + riz
+        if totals:
+            wall_count[3 * w] = expansion_add(wall_partials[3 * w], wall_count[3 * w], -fx)
+            wall_count[3 * w + 1] = expansion_add(wall_partials[3 * w + 1], wall_count[3 * w + 1], -fy)
+            wall_count[3 * w + 2] = expansion_add(wall_partials[3 * w + 2], wall_count[3 * w + 2], -fz)
+        wall_contacts[w] += 1
+        ratio = delta / r_i
+        if ratio > max_ratio:
+            max_ratio = ratio
+    stats[STAT_MAX_OVERLAP_RATIO] = max_ratio
 
 
 @njit(cache=True)

@@ -30,13 +30,14 @@ WALL_TYPES = {"plane": PLANE, "cylinder": CYLINDER, "cone": CONE}
 WALL_GEOM_SIZE = 10
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def wall_overlap(wtype, geom, sx, sy, sz, cx, cy, cz, radius):
     """Overlap (m) and unit normal (sphere → wall) of a sphere with one wall.
 
     ``geom``: the wall's parameter vector; ``(sx, sy, sz)``: its current
     translation (m); ``(cx, cy, cz)``, ``radius``: sphere centre and radius (m).
-    Returns ``(delta, nx, ny, nz)``; delta <= 0 means no contact.
+    Returns ``(delta, nx, ny, nz)``; delta <= 0 means no contact. Inlined into its callers (Numba
+    IR inlining): the per-contact loops pay no call and no branch on the wall type beyond the test.
     """
     px = geom[0] + sx
     py = geom[1] + sy
