@@ -174,3 +174,58 @@ def test_free_rotation_of_paired_sphere():
     expected = a_par + math.cos(phi) * a_perp + math.sin(phi) * np.cross(Lh, a_perp)
     axis = quat_rotate(sim.body_quat[0].copy(), np.array([1.0, 0.0, 0.0]))
     assert np.linalg.norm(axis - expected) < 1e-5
+
+
+def _dlm_quaternion(q, L, I, dt, steps):
+    """The DLM splitting (``_free_rotation``) alone, for comparison."""
+    from pardem.integrate.verlet import _free_rotation
+    w, x, y, z = q
+    for _ in range(steps):
+        w, x, y, z = _free_rotation(w, x, y, z, L[0], L[1], L[2], I[0], I[1], I[2], dt)
+    return np.array([w, x, y, z])
+
+
+@pytest.mark.parametrize("scale,dt", [(1.0, 2e-5), (10.0, 1e-4)], ids=["small-angle", "large-angle"])
+def test_symmetric_top_is_exact(scale, dt):
+    """A free paired sphere (I_1 = I_2) follows the analytic symmetric top q(t) = p_L(t) q(0) p_a(t)
+    (rotation about L by |L| t / I_⊥, body rotation about the axis by (1/I_a − 1/I_⊥) L_a t) to
+    round-off: |q − q_exact| < 1e-15 per step (1e-11 after 10 000 steps; 1.3e-14 and 1.6e-12 seen),
+    below 1e-3 of the DLM splitting's error (1.1e-7 and 1.6e-2 seen); L and the rotational energy
+    conserved to 1e-13. ``scale`` makes |ω|Δt/2 exceed 0.01 (the trigonometric branch) in the second
+    case."""
+    from pardem.particles.quaternion import quat_multiply, quat_to_matrix
+    sim = Simulation([-1] * 3, [1] * 3, gravity=(0, 0, 0), skin=1e-4)
+    sim.add_material("p", RHO)
+    sim.set_contact("p", "p", linear_row(1000.0, 0.0, 0.5))
+    tmpl = paired_sphere_template(D)
+    sim.add_bodies(tmpl, "p", [[0, 0, 0]], omega=[scale * np.array([30.0, 50.0, -20.0])],
+                   quat=[[0.9, 0.1, -0.3, 0.2] / np.linalg.norm([0.9, 0.1, -0.3, 0.2])])
+    sim.dt = dt
+    sim.setup()
+    I = sim.body_inertia[0].copy()
+    assert I[1] == I[2] and I[0] < I[1]
+    q0 = sim.body_quat[0].copy()
+    L0 = sim.body_angmom[0].copy()
+    ke0 = kinetic_energy(sim)
+    steps = 10000
+    sim.run(steps=steps)
+    t = steps * dt               # not sim.time: its sum of steps carries its own round-off
+    assert sim.time == pytest.approx(t, rel=1e-12)
+    Lm = np.linalg.norm(L0)
+    la = (quat_to_matrix(q0).T @ L0)[0]
+    phi = Lm * t / I[1]
+    psi = (1.0 / I[0] - 1.0 / I[1]) * la * t
+    p_l = np.concatenate([[math.cos(0.5 * phi)], math.sin(0.5 * phi) * L0 / Lm])
+    p_a = np.array([math.cos(0.5 * psi), math.sin(0.5 * psi), 0.0, 0.0])
+    exact = quat_multiply(quat_multiply(p_l, q0), p_a)
+    q = sim.body_quat[0]
+    err = min(np.linalg.norm(q - exact), np.linalg.norm(q + exact))
+    dlm = _dlm_quaternion(q0, L0, I, dt, steps)
+    err_dlm = min(np.linalg.norm(dlm - exact), np.linalg.norm(dlm + exact))
+    assert phi > 2 * math.pi
+    assert err < 1e-15 * steps, err              # round-off: about one unit in 1e-16 per step
+    assert err < 1e-3 * err_dlm, (err, err_dlm)
+    R = quat_to_matrix(q.copy())
+    L = R @ (I * (R.T @ sim.body_omega[0]))
+    assert np.linalg.norm(L - L0) / Lm < 1e-13
+    assert kinetic_energy(sim) == pytest.approx(ke0, rel=1e-13)

@@ -75,7 +75,8 @@ def test_hoisted_pair_loop_is_bitwise_the_generic_loop(name, paired):
         generic = _evaluate(sim, -1)
         hoisted = _evaluate(sim, sim._pp_fast_row)
         touching = int(generic[5][1])
-        assert touching > 100, (stage, touching)
+        # the frictionless pairs relax apart when the platen lifts: fewer contacts left (74 seen)
+        assert touching > (100 if stage == "loaded" else 50), (stage, touching)
         for label, a, b in zip(("force", "torque", "history", "overlap", "fn", "stats"), generic, hoisted):
             assert np.array_equal(a, b), (stage, label)
         tensile |= bool(np.any(generic[4] < 0))

@@ -2,12 +2,15 @@
 
 Translation: kick–drift–kick velocity Verlet. Rotation: the world-frame
 angular momentum L is the integrated variable. Spheres (isotropic inertia)
-rotate by ω = L/I with an exact quaternion update. Clumps use the symplectic
-splitting of Dullweber, Leimkuhler & McLachlan (1997): in the body frame the
-free-rotation flow is split into exact rotations about the principal axes
-x(h/2) y(h/2) z(h) y(h/2) x(h/2). Each sub-rotation turns the body and
-counter-rotates the body-frame momentum, so the world-frame L of a free body
-is conserved to round-off and the scheme is time-reversible.
+rotate by ω = L/I with an exact quaternion update. Clumps with two equal
+principal moments (paired spheres: axisymmetric) rotate by the exact solution of
+the torque-free symmetric top over each drift (a world rotation about L composed
+with a body rotation about the symmetry axis, :func:`_symmetric_top`). Other
+clumps use the symplectic splitting of Dullweber, Leimkuhler & McLachlan (1997):
+in the body frame the free-rotation flow is split into exact rotations about the
+principal axes x(h/2) y(h/2) z(h) y(h/2) x(h/2). Each sub-rotation turns the body
+and counter-rotates the body-frame momentum. Either way the world-frame L of a
+free body is conserved to round-off and the update is time-reversible.
 
 Quaternions are (w, x, y, z), unit, rotating body frame → world frame.
 """
@@ -98,17 +101,12 @@ def body_to_world(q, vx, vy, vz):
     return _body_to_world(q[0], q[1], q[2], q[3], vx, vy, vz)
 
 
-@njit(cache=True)
-def _rotate_sphere(quat, b, wx, wy, wz, dt):
-    """q_b <- dq(ω Δt) q_b, renormalised: exact rotation of a sphere by ω about a world axis.
+@njit(cache=True, inline="always")
+def _half_angle(wm2, dt):
+    """``(cos(|ω|Δt/2), sin(|ω|Δt/2)/|ω|)`` for |ω|² = ``wm2`` > 0 (rad²/s²) and Δt = ``dt`` (s).
 
-    dq = (cos(|ω|Δt/2), sin(|ω|Δt/2) ω/|ω|). Small angles (|ω|Δt/2 < 0.01, the usual
-    case) use the Taylor series of cos x and sin x / x to the x^8 term (truncation error
-    < 3e-22 relative, below round-off) and need no square root; the renormalisation of a
-    quaternion whose norm is 1 to round-off is one Newton step, (3 - |q|²)/2."""
-    wm2 = wx * wx + wy * wy + wz * wz
-    if wm2 == 0.0:
-        return
+    Small angles (|ω|Δt/2 < 0.01, the usual case) use the Taylor series of cos x and sin x / x to
+    the x^8 term (truncation error < 3e-22 relative, below round-off) and need no square root."""
     x2 = (0.25 * dt * dt) * wm2
     if x2 < 1e-4:
         s = (0.5 * dt) * (1.0 - x2 * (1.0 / 6.0 - x2 * (1.0 / 120.0 - x2 * (1.0 / 5040.0))))
@@ -117,8 +115,14 @@ def _rotate_sphere(quat, b, wx, wy, wz, dt):
         wm = math.sqrt(wm2)
         s = math.sin(0.5 * wm * dt) / wm
         c = math.cos(0.5 * wm * dt)
+    return c, s
+
+
+@njit(cache=True, inline="always")
+def _world_rotate_normalised(w0, x0, y0, z0, c, s, wx, wy, wz):
+    """dq q for dq = (c, s ω), renormalised; the renormalisation of a quaternion whose norm is 1
+    to round-off is one Newton step, (3 - |q|²)/2."""
     dw, dx, dy, dz = c, s * wx, s * wy, s * wz
-    w0, x0, y0, z0 = quat[b, 0], quat[b, 1], quat[b, 2], quat[b, 3]
     q0 = dw * w0 - dx * x0 - dy * y0 - dz * z0
     q1 = dw * x0 + dx * w0 + dy * z0 - dz * y0
     q2 = dw * y0 - dx * z0 + dy * w0 + dz * x0
@@ -128,10 +132,47 @@ def _rotate_sphere(quat, b, wx, wy, wz, dt):
         inv = 1.5 - 0.5 * n2          # 1/sqrt(n2) to O((n2 - 1)^2)
     else:
         inv = 1.0 / math.sqrt(n2)
-    quat[b, 0] = q0 * inv
-    quat[b, 1] = q1 * inv
-    quat[b, 2] = q2 * inv
-    quat[b, 3] = q3 * inv
+    return q0 * inv, q1 * inv, q2 * inv, q3 * inv
+
+
+@njit(cache=True)
+def _rotate_sphere(quat, b, wx, wy, wz, dt):
+    """q_b <- dq(ω Δt) q_b, renormalised: exact rotation of a sphere by ω about a world axis.
+
+    dq = (cos(|ω|Δt/2), sin(|ω|Δt/2) ω/|ω|) (:func:`_half_angle`, :func:`_world_rotate_normalised`)."""
+    wm2 = wx * wx + wy * wy + wz * wz
+    if wm2 == 0.0:
+        return
+    c, s = _half_angle(wm2, dt)
+    q0, q1, q2, q3 = _world_rotate_normalised(quat[b, 0], quat[b, 1], quat[b, 2], quat[b, 3], c, s, wx, wy, wz)
+    quat[b, 0] = q0
+    quat[b, 1] = q1
+    quat[b, 2] = q2
+    quat[b, 3] = q3
+
+
+@njit(cache=True, inline="always")
+def _symmetric_top(w, x, y, z, l0, l1, l2, axis, i_axis, i_perp, dt):
+    """Exact torque-free rotation over dt of a body with two equal principal moments (SPEC §3).
+
+    ``axis``: the body axis of the distinct moment ``i_axis`` (kg m²); ``i_perp``: the moment
+    about the other two (kg m²); ``l0, l1, l2``: world angular momentum L (kg m²/s, constant).
+    The solution of the symmetric top is q(t) = p_L(t) q(0) p_a(t): a world rotation about L by
+    |L| t / I_⊥ (the sphere rotation with ω = L / I_⊥) and a body rotation about the symmetry axis
+    by (1/I_a − 1/I_⊥) L_a t, L_a the (constant) body component of L along that axis. Returns the
+    new unit quaternion."""
+    inv_p = 1.0 / i_perp
+    wx = l0 * inv_p
+    wy = l1 * inv_p
+    wz = l2 * inv_p
+    wm2 = wx * wx + wy * wy + wz * wz
+    if wm2 == 0.0:
+        return w, x, y, z
+    bx, by, bz = _world_to_body(w, x, y, z, l0, l1, l2)
+    la = bx if axis == 0 else (by if axis == 1 else bz)
+    w, x, y, z, _a, _b, _c = _rotate_body_axis(w, x, y, z, 0.0, 0.0, 0.0, axis, (1.0 / i_axis - inv_p) * la * dt)
+    c, s = _half_angle(wm2, dt)
+    return _world_rotate_normalised(w, x, y, z, c, s, wx, wy, wz)
 
 
 @njit(cache=True, inline="always")
@@ -154,8 +195,17 @@ def _free_rotation(w, x, y, z, l0, l1, l2, i0, i1, i2, dt):
 
 @njit(cache=True, inline="always")
 def _rotate_clump(quat, b, l0, l1, l2, i0, i1, i2, dt):
-    """Advance body b's orientation ``quat[b]`` by the free rotation :func:`_free_rotation`."""
-    w, x, y, z = _free_rotation(quat[b, 0], quat[b, 1], quat[b, 2], quat[b, 3], l0, l1, l2, i0, i1, i2, dt)
+    """Advance body b's orientation ``quat[b]`` by its free rotation over dt: exact
+    (:func:`_symmetric_top`) when two principal moments are equal (paired spheres), else the
+    DLM splitting :func:`_free_rotation`."""
+    if i1 == i2:
+        w, x, y, z = _symmetric_top(quat[b, 0], quat[b, 1], quat[b, 2], quat[b, 3], l0, l1, l2, 0, i0, i1, dt)
+    elif i0 == i1:
+        w, x, y, z = _symmetric_top(quat[b, 0], quat[b, 1], quat[b, 2], quat[b, 3], l0, l1, l2, 2, i2, i0, dt)
+    elif i0 == i2:
+        w, x, y, z = _symmetric_top(quat[b, 0], quat[b, 1], quat[b, 2], quat[b, 3], l0, l1, l2, 1, i1, i0, dt)
+    else:
+        w, x, y, z = _free_rotation(quat[b, 0], quat[b, 1], quat[b, 2], quat[b, 3], l0, l1, l2, i0, i1, i2, dt)
     quat[b, 0] = w
     quat[b, 1] = x
     quat[b, 2] = y
