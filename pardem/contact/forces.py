@@ -1,12 +1,16 @@
 """Contact force loops: particle–particle pairs and particle–wall contacts (SPEC §2).
 
-Both loops share :func:`resolve_contact`: given the geometry of one contact
-(normal, overlap, lever arms from the bodies' centres of mass, body
-velocities) and the contact's material-pair parameter row, it evaluates the
-normal law, the incremental tangential spring with history (rotated into the
-current tangent plane, sliding at the friction limit) and rolling friction
+The generic path of both loops is :func:`resolve_contact`: given the geometry
+of one contact (normal, overlap, lever arms from the bodies' centres of mass,
+body velocities) and the contact's material-pair parameter row, it evaluates
+the normal law, the incremental tangential spring with history (rotated into
+the current tangent plane, sliding at the friction limit) and rolling friction
 (constant directional torque), and returns the force on body i and the two
-torques. Forces are accumulated in list order; pair lists are ordered by
+torques. The fast paths (:func:`_pair_forces_one_row` for one linear or EEPA
+pair row, :func:`wall_forces_listed` for wall contacts) write the same
+arithmetic out in the loop, in the same order, and are tested bit for bit
+against it (tests/test_pair_fast_path.py, tests/test_wall_fast_path.py).
+Forces are accumulated in list order; pair lists are ordered by
 global id, so sums do not depend on storage order or rank count.
 
 History row layout (``HIST_*``): tangential spring force on i (N, 3 values)
@@ -492,8 +496,9 @@ def wall_forces(n_owned_elem, elem_pos, elem_radius, elem_body, elem_material,
     ``wall_partials[3 w + c, :wall_count[3 w + c]]`` (pardem.exact_sum), so the
     total does not depend on the order of the terms or the number of ranks;
     ``wall_contacts[w]`` counts the touching spheres. Every element is tested
-    against every wall; :func:`wall_forces_listed` visits only the candidates
-    of a wall list (:func:`build_wall_list`) and gives the same results.
+    against every wall, through :func:`resolve_contact`: the test oracle of
+    :func:`wall_forces_listed`, which visits only the candidates of a wall list
+    (:func:`build_wall_list`) and gives the same results bit for bit.
     """
     n_wall = wall_type.shape[0]
     use_history = wall_history.shape[2] > 0
@@ -585,6 +590,7 @@ def wall_forces_listed(list_elem, list_wall, n_list, elem_pos, elem_radius, elem
         r = mat_row[elem_material[i], wall_material[w]]
         m_eff = body_mass[b]
         vn = vrx * nx + vry * ny + vrz * nz
+        # normal law (models.normal_force with R* = R_i, m* = m_i)
         model = int(params[r, P_MODEL])
         plastic_new = 0.0
         if model == LINEAR:
@@ -608,7 +614,7 @@ def wall_forces_listed(list_elem, list_wall, n_list, elem_pos, elem_radius, elem
             chi = params[r, P_CHI]
             f0 = params[r, P_F0]
             kadh = params[r, P_KADH]
-            plastic = wall_history[i, w, 3] if use_history else 0.0
+            plastic = wall_history[i, w, HIST_PLASTIC] if use_history else 0.0
             f_hys, plastic_new, _br = eepa_hysteretic_force(delta, plastic, k1, params[r, P_K2], f0, kadh, n_exp, chi)
             if n_exp == 1.0:
                 k_damp = k1
@@ -628,9 +634,10 @@ def wall_forces_listed(list_elem, list_wall, n_list, elem_pos, elem_radius, elem
         fx = -fn * nx
         fy = -fn * ny
         fz = -fn * nz
+        # tangential spring and rolling friction (resolve_contact; the wall takes no rolling torque)
         mu = params[r, P_MU]
         if use_history:
-            wall_history[i, w, 3] = plastic_new
+            wall_history[i, w, HIST_PLASTIC] = plastic_new
             if mu > 0.0:
                 vtx = vrx - vn * nx
                 vty = vry - vn * ny
@@ -643,7 +650,7 @@ def wall_forces_listed(list_elem, list_wall, n_list, elem_pos, elem_radius, elem
                     fy += sy
                     fz += sz
                 else:
-                    if model == HERTZ:
+                    if model == HERTZ:            # models.tangential_damping
                         beta_t = -2.0 * math.sqrt(5.0 / 6.0) * params[r, P_HERTZ_BETA] * math.sqrt(k_t * m_eff)
                     else:
                         beta_t = params[r, P_DAMP] * math.sqrt(m_eff * k_t) + params[r, P_GAMMA_T] * m_eff
