@@ -33,7 +33,7 @@ PRESET = os.path.join(ROOT, "experiments", "silo", "beverloo.toml")
 D = 0.002            # sphere diameter of the preset (m)
 # (D0/d, bin diameter / d, spheres, discharge time in s)
 CASES = [(6, 20, 7000, 1.4), (9, 24, 12000, 0.75), (12, 30, 18000, 0.55), (15, 38, 29000, 0.45)]
-DEFAULT = (6, 9, 12)
+DEFAULT = (6, 9, 12, 15)
 TOLERANCE = 0.15
 
 
