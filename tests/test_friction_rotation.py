@@ -229,3 +229,42 @@ def test_symmetric_top_is_exact(scale, dt):
     L = R @ (I * (R.T @ sim.body_omega[0]))
     assert np.linalg.norm(L - L0) / Lm < 1e-13
     assert kinetic_energy(sim) == pytest.approx(ke0, rel=1e-13)
+
+
+def test_asymmetric_clump_keeps_dlm_and_conserves():
+    """A clump with three distinct principal moments (three unequal spheres in a bent row) rotates
+    by the DLM splitting (the engine's quaternion after 3 steps is that of ``_free_rotation``, bit for
+    bit); free rotation conserves L to 1e-13 and the rotational energy to 1e-7 (DLM is symplectic:
+    bounded energy error of order (|ω|Δt)²), over 20 000 steps with |ω|Δt ≈ 1e-3."""
+    from pardem.integrate.verlet import _free_rotation
+    from pardem.particles.quaternion import quat_to_matrix
+    from pardem.particles.shapes import clump_template
+    tmpl = clump_template([[0, 0, 0], [0.7 * D, 0, 0], [0.2 * D, 0.6 * D, 0]], [0.5 * D, 0.4 * D, 0.3 * D],
+                          resolution=300)
+    sim = Simulation([-1] * 3, [1] * 3, gravity=(0, 0, 0), skin=1e-4)
+    sim.add_material("p", RHO)
+    sim.set_contact("p", "p", linear_row(1000.0, 0.0, 0.5))
+    sim.add_bodies(tmpl, "p", [[0, 0, 0]], omega=[[30.0, 50.0, -20.0]])
+    sim.dt = 2e-5
+    sim.setup()
+    I = sim.body_inertia[0].copy()
+    assert I[0] != I[1] and I[1] != I[2] and I[0] != I[2]
+    q0 = sim.body_quat[0].copy()
+    L0 = sim.body_angmom[0].copy()
+    ke0 = kinetic_energy(sim)
+    sim.run(steps=20000)
+    w, x, y, z = q0                                   # the engine's update is the DLM one, bit for bit
+    for _ in range(3):
+        w, x, y, z = _free_rotation(w, x, y, z, L0[0], L0[1], L0[2], I[0], I[1], I[2], sim.dt)
+    sim2 = Simulation([-1] * 3, [1] * 3, gravity=(0, 0, 0), skin=1e-4)
+    sim2.add_material("p", RHO)
+    sim2.set_contact("p", "p", linear_row(1000.0, 0.0, 0.5))
+    sim2.add_bodies(tmpl, "p", [[0, 0, 0]], omega=[[30.0, 50.0, -20.0]])
+    sim2.dt = 2e-5
+    sim2.setup()
+    sim2.run(steps=3)
+    assert np.array_equal(sim2.body_quat[0], np.array([w, x, y, z]))
+    R = quat_to_matrix(sim.body_quat[0].copy())
+    L = R @ (I * (R.T @ sim.body_omega[0]))
+    assert np.linalg.norm(L - L0) / np.linalg.norm(L0) < 1e-13
+    assert kinetic_energy(sim) == pytest.approx(ke0, rel=1e-7)      # 2.8e-9 seen
