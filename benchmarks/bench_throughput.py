@@ -342,8 +342,15 @@ def profile(sim, reps=300):
 
 
 # -------------------------------------------------------------- probes
+MEMORY_PROBE_STEPS = 2000     # long enough for regular rebuilds (2 here), whose peak is the largest
+
+
 def memory_probe(n, bed_path):
-    """Run in a fresh subprocess: incremental RSS / traced bytes of an n-sphere scene (JSON on stdout)."""
+    """Run in a fresh subprocess: incremental RSS / traced bytes of an n-sphere scene (JSON on stdout).
+
+    ``traced``: live NumPy/Python memory after the run; ``traced_peak``: the largest live total
+    during the run (regular rebuilds included); ``hwm_delta``: peak RSS (VmHWM) over the warm
+    baseline, which also holds Numba-internal temporaries and the allocator's retained pages."""
     import tracemalloc
     bed = dict(np.load(bed_path))
     small = scene(bed, linear_model(), SKIN, n=200)
@@ -352,14 +359,15 @@ def memory_probe(n, bed_path):
     rss0 = rss_bytes()
     tracemalloc.start()
     sim = scene(bed, linear_model(), SKIN, n=n)
-    sim.step(50)
+    sim.step(MEMORY_PROBE_STEPS)
     traced, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
     rss1 = rss_bytes()
     hwm1 = rss_bytes("VmHWM")
     arrays = sum(a.nbytes for a in vars(sim).values() if isinstance(a, np.ndarray))
     arrays += sum(a.nbytes for a in vars(sim.verlet).values() if isinstance(a, np.ndarray))
-    print(json.dumps(dict(n=sim.n_bodies, rss_delta=rss1 - rss0, hwm_delta=hwm1 - rss0, traced=traced, traced_peak=peak,
+    print(json.dumps(dict(n=sim.n_bodies, rebuilds=sim.rebuilds, rss_delta=rss1 - rss0, hwm_delta=hwm1 - rss0,
+                          traced=traced, traced_peak=peak,
                           arrays=arrays, pairs=int(sim.verlet.n), capacity=int(sim.verlet.capacity))))
 
 
@@ -385,6 +393,26 @@ def subprocess_json(args, env=None):
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+def measure_memory(n, bed_path, log):
+    """Incremental memory per particle between n/2 and n spheres (two fresh subprocesses)."""
+    n1 = n // 2
+    m1 = subprocess_json(["--memory-probe", str(n1), "--bed", bed_path])
+    m2 = subprocess_json(["--memory-probe", str(n), "--bed", bed_path])
+    dn = m2["n"] - m1["n"]
+    mem = dict(small=m1, large=m2,
+               rss_bytes_per_particle=(m2["rss_delta"] - m1["rss_delta"]) / dn,
+               hwm_bytes_per_particle=(m2["hwm_delta"] - m1["hwm_delta"]) / dn,
+               traced_bytes_per_particle=(m2["traced"] - m1["traced"]) / dn,
+               traced_peak_bytes_per_particle=(m2["traced_peak"] - m1["traced_peak"]) / dn,
+               array_bytes_per_particle=(m2["arrays"] - m1["arrays"]) / dn)
+    log(f"memory per particle ({m1['n']} -> {m2['n']} spheres, {MEMORY_PROBE_STEPS} steps, {m2['rebuilds']} "
+        f"rebuilds): tracemalloc live {mem['traced_bytes_per_particle']:.0f} B, peak "
+        f"{mem['traced_peak_bytes_per_particle']:.0f} B; RSS {mem['rss_bytes_per_particle']:.0f} B, VmHWM "
+        f"{mem['hwm_bytes_per_particle']:.0f} B; arrays held by Simulation+VerletList "
+        f"{mem['array_bytes_per_particle']:.0f} B")
+    return mem
+
+
 # ----------------------------------------------------------------- main
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -397,6 +425,7 @@ def main(argv=None):
     p.add_argument("--eepa-f0", type=float, default=None,
                    help="EEPA constant adhesion f0 (default -1e-5 kn R_mean = -1.0)")
     p.add_argument("--skip-memory", action="store_true")
+    p.add_argument("--memory-only", action="store_true", help="only the incremental memory measurement")
     p.add_argument("--skip-compile", action="store_true")
     p.add_argument("--skip-profile", action="store_true")
     p.add_argument("--json", default=None, help="output path (default benchmarks/results/throughput.json)")
@@ -423,6 +452,9 @@ def main(argv=None):
     bed_path = cache_path(cfg["n"], cfg["box"], a.seed)
     n = bed["pos"].shape[0]
     steps = a.steps
+    if a.memory_only:
+        measure_memory(n, bed_path, log)
+        return 0
 
     res = dict(meta=dict(date=time.strftime("%Y-%m-%d %H:%M:%S"), python=platform.python_version(),
                          numpy=np.__version__, numba=__import__("numba").__version__,
@@ -493,19 +525,7 @@ def main(argv=None):
 
     # memory
     if not a.skip_memory:
-        n1 = n // 2
-        m1 = subprocess_json(["--memory-probe", str(n1), "--bed", bed_path])
-        m2 = subprocess_json(["--memory-probe", str(n), "--bed", bed_path])
-        dn = m2["n"] - m1["n"]
-        res["memory"] = dict(small=m1, large=m2,
-                             rss_bytes_per_particle=(m2["rss_delta"] - m1["rss_delta"]) / dn,
-                             traced_bytes_per_particle=(m2["traced"] - m1["traced"]) / dn,
-                             traced_peak_bytes_per_particle=(m2["traced_peak"] - m1["traced_peak"]) / dn,
-                             array_bytes_per_particle=(m2["arrays"] - m1["arrays"]) / dn)
-        log(f"memory per particle ({m1['n']} -> {m2['n']} spheres): RSS {res['memory']['rss_bytes_per_particle']:.0f} B, "
-            f"tracemalloc live {res['memory']['traced_bytes_per_particle']:.0f} B "
-            f"(peak {res['memory']['traced_peak_bytes_per_particle']:.0f} B), "
-            f"arrays held by Simulation+VerletList {res['memory']['array_bytes_per_particle']:.0f} B")
+        res["memory"] = measure_memory(n, bed_path, log)
 
     res["meta"]["loadavg_end"] = os.getloadavg()
     res["meta"]["total_s"] = time.perf_counter() - t_start

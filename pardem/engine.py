@@ -68,6 +68,20 @@ class Material:
     poisson_ratio: float = 0.25
 
 
+def _nonzero_rows(hist: np.ndarray):
+    """(row indices, rows) of the non-zero rows of a history array (first axis = contacts)."""
+    width = int(np.prod(hist.shape[1:]))
+    idx = np.flatnonzero(hist.reshape(hist.shape[0], width).any(axis=1)) if width else np.zeros(0, np.int64)
+    return idx, hist[idx]
+
+
+def _restore_rows(hist: np.ndarray, saved):
+    """Undo changes to ``hist`` since :func:`_nonzero_rows` returned ``saved`` (in place)."""
+    idx, rows = saved
+    hist[...] = 0.0
+    hist[idx] = rows
+
+
 class Simulation:
     """A DEM scene on one rank.
 
@@ -447,7 +461,7 @@ class Simulation:
         if self.skin is None:
             self.skin = 0.1 * 2.0 * r_max
         if self.verlet is None:
-            self.verlet = VerletList(self.skin)
+            self.verlet = VerletList(self.skin, keep_positions=False)   # _ref_pos decides rebuilds
         self._ready = True
         self._needs_rebuild = True
         self._forces_valid = False
@@ -473,17 +487,43 @@ class Simulation:
         if self.periodic.any():
             self.body_pos[: self.n_bodies] = self.wrapped(self.body_pos[: self.n_bodies])
         self.domain.before_rebuild(self)
-        key_i, key_j, hist = self.domain.migrate(self, self.verlet.key_i, self.verlet.key_j, self.pair_history)
+        carry = list(self.domain.migrate(self, *self._history_to_carry()))
         self.sort_owned()
         self.domain.build_ghosts(self)
         place_elements(self.body_pos, self.body_quat, self.elem_body, self.elem_offset, self.elem_pos)
-        self._build_pairs_and_remap(key_i, key_j, hist)
+        self._build_pairs_and_remap(carry)
         self._ref_pos = self.elem_pos[: self.n_elem_owned].copy()
         self.rebuilds += 1
         self._needs_rebuild = False
 
-    def _build_pairs_and_remap(self, key_i, key_j, hist):
-        """Pair list over owned and ghost spheres (ghost–ghost pairs dropped), history remapped by key."""
+    def _history_to_carry(self):
+        """The contact-history rows a rebuild carries over (keys and rows), with the old per-pair
+        arrays released before the new list is built.
+
+        Only non-zero rows are kept: a zero row is what :func:`remap_history` gives a pair it does
+        not find, so dropping them changes nothing, and the rebuild's peak memory holds the
+        touching pairs' history beside the new list rather than the whole old list."""
+        v = self.verlet
+        hist = self.pair_history
+        if hist is None or hist.shape[1] == 0 or v is None:
+            key_i = key_j = np.zeros(0, np.int64)
+            hist = np.zeros((0, 0 if hist is None else hist.shape[1]))
+        else:
+            keep = hist.any(axis=1)
+            key_i, key_j, hist = v.key_i[keep], v.key_j[keep], hist[keep]    # keys: computed, not stored
+        self.pair_history = None
+        self.pair_overlap = self.pair_fn = np.zeros(0)
+        self._ref_pos = None
+        return key_i, key_j, hist
+
+    def _build_pairs_and_remap(self, carry: list):
+        """Pair list over owned and ghost spheres (ghost–ghost pairs dropped), history remapped by key.
+
+        ``carry``: ``[key_i, key_j, history]`` of the old contacts; the list is emptied, so the
+        old rows are freed as soon as they are remapped (before the per-pair scratch arrays
+        are allocated: a lower peak at rebuilds)."""
+        key_i, key_j, hist = carry
+        carry.clear()
         v = self.verlet
         v.build(self.elem_pos, self.elem_radius, self.elem_body, self.elem_gid,
                 self.box_lo, self.box_hi, self.periodic)
@@ -494,13 +534,12 @@ class Simulation:
                 v.pair_i = v.pair_i[keep]
                 v.pair_j = v.pair_j[keep]
                 v.pair_shift = v.pair_shift[keep]
-                v.key_i = v.key_i[keep]
-                v.key_j = v.key_j[keep]
                 v.n = int(keep.sum())
         n = v.n
         new_hist = empty_history(n, self.uses_pair_history)
         if new_hist.shape[1] > 0 and hist.shape[0] > 0 and hist.shape[1] == new_hist.shape[1]:
             remap_history(key_i, key_j, hist, v.key_i, v.key_j, new_hist)
+        del key_i, key_j, hist
         self.pair_history = new_hist
         self.pair_overlap = np.zeros(n)
         self.pair_fn = np.zeros(n)
@@ -613,9 +652,10 @@ class Simulation:
             angular_velocity(self.body_quat, self.body_angmom, self.body_inertia, self.body_isotropic,
                              self.body_omega, self.n_bodies)
             self._update_ghosts_or_rebuild()
-            saved = (self.pair_history.copy(), self.wall_history.copy())
+            saved = [_nonzero_rows(h) for h in (self.pair_history, self.wall_history)]
             self._compute_forces()
-            self.pair_history, self.wall_history = saved
+            for h, rows in zip((self.pair_history, self.wall_history), saved):
+                _restore_rows(h, rows)
 
     def step(self, n_steps: int = 1):
         """Advance ``n_steps`` velocity-Verlet steps (SPEC §3)."""
@@ -831,7 +871,7 @@ class Simulation:
             self.domain.halo = halo + skin
             self.domain.build_ghosts(self)
             place_elements(self.body_pos, self.body_quat, self.elem_body, self.elem_offset, self.elem_pos)
-            self._build_pairs_and_remap(ki, kj, hist)
+            self._build_pairs_and_remap([ki, kj, hist])
         finally:
             self.verlet.skin = skin
             self.domain.halo = halo

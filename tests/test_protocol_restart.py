@@ -144,12 +144,13 @@ def test_level_groups_interrupted_on_one_rank_continue_bitwise(mpi_tmp_path, cap
     short = ["--set", "uniaxial.unconfined_max_strain=0.03"]
     a, b = mpi_tmp_path / "A", mpi_tmp_path / "B"
     assert cli.main(["run", UNIAXIAL, "--out", str(a), *short]) == 0
+    capsys.readouterr()
     if mh.world_rank() == 1:
-        signal_after(44000)          # loading ends at step 39 400; level 1 (rank 1) is then relaxing
+        signal_after(44000)          # loading ends at step 39 400; level 1 (rank 1) is then unloading or relaxing
     assert cli.main(["run", UNIAXIAL, "--out", str(b), *short]) == 75
     err = capsys.readouterr().err
     if mh.world_rank() == 1:
-        assert "received SIGUSR1 in stage 'relax'" in err, err
+        assert "received SIGUSR1 in stage '" in err and "level_1" in err, err
     else:
         assert "a level on another rank group was interrupted" in err and "--restart" in err, err
     assert (b / "level_0" / "result.json").exists() and not (b / "level_1" / "result.json").exists()

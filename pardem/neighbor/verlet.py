@@ -41,7 +41,7 @@ The jitted kernel :func:`build_pairs` writes into *preallocated* output
 arrays of capacity ``cap`` and never allocates them itself. It always returns
 the true number of pairs; if that exceeds ``cap`` only the first ``cap`` are
 written (overflow flag). :class:`VerletList` owns the buffers, grows them
-(x1.5 plus a margin) and re-calls the kernel on overflow, so steady-state
+(x1.25 plus a margin) and re-calls the kernel on overflow, so steady-state
 rebuilds do not allocate.
 """
 
@@ -65,6 +65,10 @@ _AXIS_NAMES = ("x", "y", "z")
 # the cell index can never put two elements closer than the cut-off into
 # non-adjacent cells.
 _CELL_MARGIN = 1.0 + 1e-10
+
+# element indices in a VerletList's pair arrays (4 B: a rank holds far fewer than 2^31 elements;
+# 8 B less per listed pair than int64, ~35 B per particle in a dense bed with its headroom)
+PAIR_INDEX = np.int32
 
 
 @njit(cache=True)
@@ -189,8 +193,9 @@ def build_pairs_ordered(pos, radius, body, order, box_lo, box_hi, periodic,
     # ---- bin every element ------------------------------------------------
     # ccoord: cell coordinates; wrap: periodic image index of the element
     # (pos = wrapped + wrap*L), 0 on non-periodic axes.
-    ccoord = np.empty((m, 3), np.int64)
-    wrap = np.zeros((m, 3), np.int64)
+    # (small integer types: the build's temporaries are ~80 B per element instead of ~136 B)
+    ccoord = np.empty((m, 3), np.int32)
+    wrap = np.zeros((m, 3), np.int8)
     cell_of = np.empty(m, np.int64)
     any_wrap = False
     for a in range(m):
@@ -202,7 +207,7 @@ def build_pairs_ordered(pos, radius, body, order, box_lo, box_hi, periodic,
                     if abs(wf) > 60.0:        # keeps the int8 shift in range
                         raise ValueError("element more than 60 box lengths "
                                          "outside a periodic box")
-                    wrap[a, d] = np.int64(wf)
+                    wrap[a, d] = np.int8(wf)
                     x = x - wf * L[d]
                     any_wrap = True
             t = (x - glo[d]) * inv_w[d]
@@ -229,7 +234,7 @@ def build_pairs_ordered(pos, radius, body, order, box_lo, box_hi, periodic,
     # record layout (one or two cache lines per element):
     # sf[p] = (x, y, z, r); si[p] = (rank, body, index, wrap0, wrap1, wrap2)
     sf = np.empty((m, 4))
-    si = np.empty((m, 6), np.int64)
+    si = np.empty((m, 6), np.int32)
     for k in range(m):
         a = order[k]
         c = cell_of[a]
@@ -552,22 +557,26 @@ class VerletList:
     skin : float
         Verlet skin [m]; the list holds pairs closer than r_i + r_j + skin.
     capacity : int
-        Initial buffer capacity (pairs). Grown x1.5 + margin on overflow.
+        Initial buffer capacity (pairs). Grown x1.25 + margin on overflow.
 
     After :meth:`build`:
 
-    * ``pair_i``, ``pair_j`` (n,) int64, ``pair_shift`` (n, 3) int8 -- views
+    * ``pair_i``, ``pair_j`` (n,) ``PAIR_INDEX`` (int32), ``pair_shift`` (n, 3) int8 -- views
       into internal buffers (overwritten by the next build; copy if needed);
     * ``key_i``, ``key_j`` (n,) int64 -- ``gid[pair_i]``, ``gid[pair_j]``
-      (fresh arrays, sorted lexicographically: keep them for remap_history);
+      (properties computing fresh arrays, sorted lexicographically: keep them
+      for remap_history);
     * ``n`` number of pairs, ``builds`` number of builds, ``capacity``;
-    * ``pos_at_build`` (M, 3) copy of the positions used for the build.
+    * ``pos_at_build`` (M, 3) copy of the positions used for the build, for
+      :meth:`needs_rebuild` (None with ``keep_positions=False``: a caller that
+      tracks displacements itself saves the copy, 24 B per element).
     """
 
     _MARGIN = 1024
 
-    def __init__(self, skin, capacity=0):
+    def __init__(self, skin, capacity=0, keep_positions=True):
         skin = float(skin)
+        self.keep_positions = bool(keep_positions)
         if not skin >= 0.0:
             raise ValueError("skin must be >= 0")
         self.skin = skin
@@ -581,14 +590,12 @@ class VerletList:
         self.pair_i = self._pi[:0]
         self.pair_j = self._pj[:0]
         self.pair_shift = self._ps[:0]
-        self.key_i = np.zeros(0, np.int64)
-        self.key_j = np.zeros(0, np.int64)
 
     def _alloc(self, cap):
         cap = max(int(cap), 0)
         self.capacity = cap
-        self._pi = np.empty(cap, np.int64)
-        self._pj = np.empty(cap, np.int64)
+        self._pi = np.empty(cap, PAIR_INDEX)
+        self._pj = np.empty(cap, PAIR_INDEX)
         self._ps = np.empty((cap, 3), np.int8)
 
     def build(self, pos, radius, body, gid, box_lo, box_hi, periodic):
@@ -602,16 +609,25 @@ class VerletList:
             self.kernel_calls += 1
             if n <= self.capacity:
                 break
-            self._alloc(int(1.5 * n) + self._MARGIN)
+            self._alloc(int(1.25 * n) + self._MARGIN)
         self.n = n
         self.pair_i = self._pi[:n]
         self.pair_j = self._pj[:n]
         self.pair_shift = self._ps[:n]
-        self.key_i = gid[self.pair_i]
-        self.key_j = gid[self.pair_j]
-        self.pos_at_build = pos.copy()
+        self.pos_at_build = pos.copy() if self.keep_positions else None
         self.builds += 1
         return n
+
+    @property
+    def key_i(self):
+        """``gid[pair_i]`` of the last build (int64, a new array on every access: the keys are
+        not stored, 16 B per pair less; the list's gid copy maps them)."""
+        return self._gid_ref[self.pair_i] if self._gid_ref is not None else np.zeros(0, np.int64)
+
+    @property
+    def key_j(self):
+        """``gid[pair_j]`` of the last build (see :attr:`key_i`)."""
+        return self._gid_ref[self.pair_j] if self._gid_ref is not None else np.zeros(0, np.int64)
 
     def _gid_order(self, gid):
         """argsort(gid), cached while the gid array is unchanged."""
