@@ -2,7 +2,14 @@
 
     python experiments/silo/arching_bisection.py --lo 4 --hi 16 --runs 3 \\
         [--preset experiments/silo/cohesive_limestone.toml] [--out runs/silo_cohesive] \\
-        [--flow-function experiments/silo/results/limestone_flow_function.csv]
+        [--flow-function experiments/silo/results/limestone_flow_function.csv] [--ff-levels 2]
+    python experiments/silo/arching_bisection.py --at 11.25 [12.5 ...] --out DIR   # only these orifices, in order
+
+With ``--at``, the given orifices are run one after the other (finished ones are read), no bisection
+follows, and the bracket is taken over every finished run in ``--out`` (largest D0/d that arched,
+smallest that flowed). Each row also records the time of the first body out and the stop reason of
+the discharge stage (``unstable``: the engine's overlap check stopped it; such a run counts as
+flowing if bodies had left before the stop, and is left out of the bracket if none had).
 
 Each run is ``pardem run PRESET --set silo.orifice_diameter=D0`` (D0 given in particle diameters d of
 the preset, after scaling); a run *arches* when the protocol reports it (no body out for
@@ -19,8 +26,9 @@ equals the unconfined strength σ_c of the powder. Assumptions: H = 2 (circular 
 flow channel near vertical, Jenike's H(θ) = 2 + θ/60° at θ = 0); σ1 = the mean vertical stress on
 the silo base at the end of the fill, measured in the runs (the static fill is the stress history
 the powder has when the orifice opens; the vertical stress is taken as the major principal stress);
-σ_c(σ1) from a straight line through the flow function of the uniaxial experiment for the same
-material (σ_u against σ1; below its lowest consolidation level this is an extrapolation); ρ_b the
+σ_c(σ1) from a straight line through the lowest ``--ff-levels`` levels of the flow function of the
+uniaxial experiment for the same material (σ_u against σ1; below its lowest consolidation level this
+is an extrapolation; all levels with ``--ff-levels 0``); ρ_b the
 simulated bulk density of the fill. Units: lengths m, stresses Pa (kPa in the flow function file).
 """
 from __future__ import annotations
@@ -65,17 +73,34 @@ def run(preset, out_root, d, ratio, overrides):
         if rc != 0:
             sys.exit(f"arching_bisection: run D0/d = {ratio:g} failed (exit {rc}); see {out}.log")
         print(f"  D0/d = {ratio:g}: {time.perf_counter() - t0:.0f} s wall", flush=True)
+    return read_run(out, d, ratio)
+
+
+def read_run(out, d, ratio):
+    """One row of a finished run: arch flag, bodies out, first body out (s after opening), stop reason."""
     s = json.load(open(os.path.join(out, "summary.json")))
+    m = np.asarray(s["discharge_curve"]["mass_kg"])
+    t = np.asarray(s["discharge_curve"]["time_s"])
+    first = float(t[np.argmax(m > 0)]) if np.any(m > 0) else float("nan")
+    dis = [x for x in s["stages"] if x["name"] == "discharge"]
+    ratio = round(float(s.get("orifice_over_d", ratio)), 4)     # the run's own D0/d (directory names round it)
     return {"D0_over_d": ratio, "D0_m": ratio * d, "arched": s["arched"], "discharged_bodies": s["discharged_bodies"],
+            "first_out_s": first, "discharge_reason": dis[0]["reason"] if dis else "none",
+            "discharge_sim_time_s": dis[0]["sim_time"] if dis else 0.0,
             "bodies": s["bodies"], "flow_rate_kg_s": s["flow_rate_kg_s"], "bulk_density_kg_m3": s["bulk_density_kg_m3"],
             "bottom_stress_at_open_Pa": s.get("bottom_stress_at_open_Pa", float("nan")),
             "wall_time_s": s["wall_time_s"], "curve": s["discharge_curve"]}
 
 
-def flow_function_line(path):
-    """(a, b) of σ_c = a + b σ1 (kPa) through the uniaxial flow function CSV (sigma1_kPa, sigma_u_kPa)."""
+def flow_function_line(path, levels=0):
+    """(a, b) of σ_c = a + b σ1 (kPa): least-squares line through the ``levels`` lowest levels (0: all)
+    of the uniaxial flow function CSV (sigma1_kPa, sigma_u_kPa)."""
     with open(path) as fh:
-        rows = list(csv.DictReader(fh))
+        rows = sorted(csv.DictReader(fh), key=lambda r: float(r["sigma1_kPa"]))
+    if levels:
+        rows = rows[:levels]
+    if len(rows) < 2:
+        sys.exit(f"arching_bisection: {path}: need at least 2 flow-function levels for a line")
     s1 = np.array([float(r["sigma1_kPa"]) for r in rows])
     su = np.array([float(r["sigma_u_kPa"]) for r in rows])
     b, a = np.polyfit(s1, su, 1)
@@ -93,42 +118,67 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--preset", default=os.path.join(ROOT, "experiments", "silo", "cohesive_limestone.toml"))
     p.add_argument("--out", default=os.path.join(ROOT, "runs", "silo_cohesive"))
-    p.add_argument("--lo", type=float, required=True, help="D0/d that arches")
-    p.add_argument("--hi", type=float, required=True, help="D0/d that flows")
+    p.add_argument("--lo", type=float, help="D0/d that arches")
+    p.add_argument("--hi", type=float, help="D0/d that flows")
     p.add_argument("--runs", type=int, default=3, help="bisection runs after the two ends")
+    p.add_argument("--at", type=float, nargs="+", help="run only these D0/d, in order; bracket over all runs in --out")
     p.add_argument("--flow-function", default=os.path.join(ROOT, "experiments", "silo", "results", "limestone_flow_function.csv"),
-                   help="uniaxial flow function CSV (default: the limestone 2-level run of experiments/uniaxial/README.md)")
+                   help="uniaxial flow function CSV (default: the limestone 5-level run of experiments/uniaxial/README.md)")
+    p.add_argument("--ff-levels", type=int, default=2, help="fit the line through the lowest N levels (0: all)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY.PATH=VALUE")
     p.add_argument("--results", default=os.path.join(ROOT, "experiments", "silo", "results"))
     a = p.parse_args(argv)
-    if not 0 < a.lo < a.hi:
-        sys.exit("arching_bisection: --lo and --hi: need 0 < lo < hi (D0/d)")
     d = particle_diameter(a.preset)
-    rows = [run(a.preset, a.out, d, a.lo, a.overrides), run(a.preset, a.out, d, a.hi, a.overrides)]
-    lo, hi = a.lo, a.hi
-    if not rows[0]["arched"] or rows[1]["arched"]:
-        print(f"arching_bisection: bracket not valid: D0/d = {lo:g} {'arched' if rows[0]['arched'] else 'flowed'}, "
-              f"{hi:g} {'arched' if rows[1]['arched'] else 'flowed'}; widen --lo/--hi")
+    if a.at:
+        for ratio in a.at:
+            run(a.preset, a.out, d, ratio, a.overrides)
+        rows = [read_run(os.path.join(a.out, n), d, float(n[1:])) for n in sorted(os.listdir(a.out))
+                if n.startswith("D") and os.path.exists(os.path.join(a.out, n, "summary.json"))]
+        # a run the engine's overlap check stopped counts as flowing if bodies had left before the stop
+        # (the discharge had begun), and is left out if none had
+        valid = [r for r in rows if r["discharge_reason"] != "unstable" or r["discharged_bodies"] > 0]
+        for r in rows:
+            if r["discharge_reason"] == "unstable":
+                print(f"arching_bisection: D0/d = {r['D0_over_d']:g} stopped unstable "
+                      f"{r['discharge_sim_time_s']:.3f} s after opening with {r['discharged_bodies']} bodies out; "
+                      + ("counted as flowing" if r["discharged_bodies"] > 0 else "left out of the bracket"))
+        arched = [r["D0_over_d"] for r in valid if r["arched"]]
+        flowed = [r["D0_over_d"] for r in valid if not r["arched"]]
+        lo = max(arched) if arched else float("nan")
+        hi = min(flowed) if flowed else float("nan")
+        if arched and flowed and lo > hi:
+            print(f"arching_bisection: not monotonic: {lo:g} arched, {hi:g} flowed")
+    elif not 0 < (a.lo or 0) < (a.hi or 0):
+        sys.exit("arching_bisection: --lo and --hi: need 0 < lo < hi (D0/d)")
     else:
-        for _ in range(a.runs):
-            mid = round(0.5 * (lo + hi), 3)
-            r = run(a.preset, a.out, d, mid, a.overrides)
-            rows.append(r)
-            lo, hi = (mid, hi) if r["arched"] else (lo, mid)
-    print(f"{'D0/d':>7} {'D0 mm':>7} {'arched':>6} {'out':>6} {'rho_b':>7} {'sigma_base Pa':>13} {'wall s':>7}")
+        rows = [run(a.preset, a.out, d, a.lo, a.overrides), run(a.preset, a.out, d, a.hi, a.overrides)]
+        lo, hi = a.lo, a.hi
+        if not rows[0]["arched"] or rows[1]["arched"]:
+            print(f"arching_bisection: bracket not valid: D0/d = {lo:g} {'arched' if rows[0]['arched'] else 'flowed'}, "
+                  f"{hi:g} {'arched' if rows[1]['arched'] else 'flowed'}; widen --lo/--hi")
+        else:
+            for _ in range(a.runs):
+                mid = round(0.5 * (lo + hi), 3)
+                r = run(a.preset, a.out, d, mid, a.overrides)
+                rows.append(r)
+                lo, hi = (mid, hi) if r["arched"] else (lo, mid)
+    print(f"{'D0/d':>7} {'D0 mm':>7} {'arched':>6} {'out':>6} {'first s':>7} {'stop':>9} {'rho_b':>7} "
+          f"{'sigma_base Pa':>13} {'wall s':>7}")
     for r in sorted(rows, key=lambda r: r["D0_over_d"]):
         print(f"{r['D0_over_d']:7.3f} {r['D0_m'] * 1e3:7.1f} {str(r['arched']):>6} {r['discharged_bodies']:6d} "
+              f"{r['first_out_s']:7.3f} {r['discharge_reason']:>9} "
               f"{r['bulk_density_kg_m3']:7.0f} {r['bottom_stress_at_open_Pa']:13.0f} {r['wall_time_s']:7.0f}")
     result = {"particle_diameter_m": d, "bracket_D0_over_d": [lo, hi], "bracket_D0_m": [lo * d, hi * d],
               "runs": rows}
     if os.path.exists(a.flow_function):
-        ff = flow_function_line(a.flow_function)
+        ff = flow_function_line(a.flow_function, a.ff_levels)
         rho_b = float(np.mean([r["bulk_density_kg_m3"] for r in rows]))
         s1 = float(np.mean([r["bottom_stress_at_open_Pa"] for r in rows]))
         B, sc = jenike(rho_b, s1, ff)
         result["jenike"] = {"H": 2.0, "rho_b_kg_m3": rho_b, "sigma1_Pa": s1, "sigma_c_Pa": sc, "B_crit_m": B,
                             "B_crit_over_d": B / d, "flow_function": {"a_kPa": ff[0], "b": ff[1],
                                                                       "sigma1_kPa": ff[2], "sigma_u_kPa": ff[3],
+                                                                      "levels_fitted": len(ff[2]),
                                                                       "file": os.path.relpath(a.flow_function, ROOT)}}
         print(f"critical orifice (runs): {lo * d * 1e3:.1f} mm < B < {hi * d * 1e3:.1f} mm "
               f"({lo:g} < B/d < {hi:g})")
@@ -156,8 +206,10 @@ def _plot(rows, curves, result, path):
     fig, ax = plt.subplots(figsize=(6.5, 4.3))
     for r in sorted(rows, key=lambda r: r["D0_over_d"]):
         c = curves[r["D0_over_d"]]
-        ax.plot(c["time_s"], c["mass_kg"], "-" if not r["arched"] else "--",
-                label=f"D0/d = {r['D0_over_d']:g}: {'arched' if r['arched'] else 'flows'}")
+        state = "arched" if r["arched"] else "flows"
+        if r.get("discharge_reason") == "unstable":
+            state = f"unstable at {r['discharge_sim_time_s']:.2f} s" + ("" if r["discharged_bodies"] else ", none out")
+        ax.plot(c["time_s"], c["mass_kg"], "-" if not r["arched"] else "--", label=f"D0/d = {r['D0_over_d']:g}: {state}")
     ax.set_xlabel("time since opening (s)")
     ax.set_ylabel("discharged mass (kg)")
     lo, hi = result["bracket_D0_over_d"]
