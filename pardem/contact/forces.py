@@ -48,15 +48,15 @@ def tangential_spring(sx, sy, sz, nx, ny, nz, vtx, vty, vtz, k_t, dt, limit):
     tangent plane (magnitude kept), advanced by −k_t v_t Δt, scaled back to ``limit`` when sliding.
 
     Returns ``(sx, sy, sz, sliding)``."""
-    old = math.sqrt(sx * sx + sy * sy + sz * sz)
-    if old > 0.0:
+    old2 = sx * sx + sy * sy + sz * sz
+    if old2 > 0.0:
         sn = sx * nx + sy * ny + sz * nz
         sx -= sn * nx
         sy -= sn * ny
         sz -= sn * nz
-        new = math.sqrt(sx * sx + sy * sy + sz * sz)
-        if new > 0.0:
-            scale = old / new
+        new2 = sx * sx + sy * sy + sz * sz
+        if new2 > 0.0:
+            scale = math.sqrt(old2 / new2)      # |old| / |new| with one square root
             sx *= scale
             sy *= scale
             sz *= scale
@@ -151,7 +151,7 @@ def pair_forces(pair_i, pair_j, pair_shift, n_pairs, box_len, n_owned_elem,
 
     ``pair_i, pair_j, pair_shift`` (element indices and periodic image, the
     partner position being ``elem_pos[j] + shift*box_len``) come from the
-    Verlet list. Writes per-pair overlap (m; <= 0 when apart) and normal force
+    Verlet list. Writes per-pair overlap (m; 0 when apart) and normal force
     (N), and updates ``stats`` (max δ/R and the number of touching pairs whose
     first element is owned, so that pairs seen by two ranks count once).
     Forces land on ghost rows too; the caller ignores them ("newton off").
@@ -185,7 +185,7 @@ def pair_forces(pair_i, pair_j, pair_shift, n_pairs, box_len, n_owned_elem,
         dist2 = dx * dx + dy * dy + dz * dz
         rsum = r_i + r_j
         if dist2 >= rsum * rsum:
-            pair_overlap[k] = rsum - math.sqrt(dist2)
+            pair_overlap[k] = 0.0
             pair_fn[k] = 0.0
             if use_history:
                 for c in range(history.shape[1]):
@@ -193,9 +193,10 @@ def pair_forces(pair_i, pair_j, pair_shift, n_pairs, box_len, n_owned_elem,
             continue
         dist = math.sqrt(dist2)
         delta = rsum - dist
-        nx = dx / dist
-        ny = dy / dist
-        nz = dz / dist
+        inv_dist = 1.0 / dist
+        nx = dx * inv_dist
+        ny = dy * inv_dist
+        nz = dz * inv_dist
         bi = elem_body[i]
         bj = elem_body[j]
         # lever arms from the centres of mass to the contact point
@@ -238,9 +239,9 @@ def pair_forces(pair_i, pair_j, pair_shift, n_pairs, box_len, n_owned_elem,
         torque[bj, 2] -= ajx * fy - ajy * fx - rjz
         pair_overlap[k] = delta
         pair_fn[k] = fn
-        ratio = delta / min(r_i, r_j)
-        if ratio > stats[STAT_MAX_OVERLAP_RATIO]:
-            stats[STAT_MAX_OVERLAP_RATIO] = ratio
+        r_min = min(r_i, r_j)
+        if delta > stats[STAT_MAX_OVERLAP_RATIO] * r_min:       # (a division only for a new maximum)
+            stats[STAT_MAX_OVERLAP_RATIO] = max(stats[STAT_MAX_OVERLAP_RATIO], delta / r_min)
         if i < n_owned_elem:
             stats[STAT_CONTACTS] += 1.0
 
@@ -272,6 +273,8 @@ def _pair_forces_one_row(pair_i, pair_j, pair_shift, n_pairs, box_len, n_owned_e
     lz = box_len[2]
     friction = use_history and mu > 0.0
     eepa = model == EEPA
+    sqrt_k1 = math.sqrt(k1)
+    sqrt_kt = math.sqrt(kt)
     max_ratio = stats[STAT_MAX_OVERLAP_RATIO]
     n_contacts = stats[STAT_CONTACTS]
     n_cols = history.shape[1]
@@ -289,16 +292,17 @@ def _pair_forces_one_row(pair_i, pair_j, pair_shift, n_pairs, box_len, n_owned_e
         dist2 = dx * dx + dy * dy + dz * dz
         rsum = r_i + r_j
         if dist2 >= rsum * rsum:
-            pair_overlap[k] = rsum - math.sqrt(dist2)
+            pair_overlap[k] = 0.0
             pair_fn[k] = 0.0
             for c in range(n_cols):
                 history[k, c] = 0.0
             continue
         dist = math.sqrt(dist2)
         delta = rsum - dist
-        nx = dx / dist
-        ny = dy / dist
-        nz = dz / dist
+        inv_dist = 1.0 / dist
+        nx = dx * inv_dist
+        ny = dy * inv_dist
+        nz = dz * inv_dist
         ci = r_i - 0.5 * delta
         cj = r_j - 0.5 * delta
         if spheres:
@@ -333,18 +337,19 @@ def _pair_forces_one_row(pair_i, pair_j, pair_shift, n_pairs, box_len, n_owned_e
         mi = body_mass[bi]
         mj = body_mass[bj]
         m_eff = mi * mj / (mi + mj)
+        sqrt_m = math.sqrt(m_eff)             # shared by the normal and tangential dashpots
         vn = vrx * nx + vry * ny + vrz * nz
         # normal law (models.normal_force)
         if eepa:
             plastic = history[k, 3] if use_history else 0.0
             f_hys, plastic_new, _branch = eepa_hysteretic_force(delta, plastic, k1, k2, f0, kadh, n_exp, chi)
             if n_exp == 1.0:
-                k_damp = k1
+                sqrt_k_damp = sqrt_k1
             else:
                 r_eff = r_i * r_j / rsum
                 d_floor = delta if delta > 1e-3 * r_eff else 1e-3 * r_eff
-                k_damp = n_exp * k1 * d_floor ** (n_exp - 1.0)
-            fn = f_hys + damp * math.sqrt(m_eff * k_damp) * vn
+                sqrt_k_damp = math.sqrt(n_exp * k1 * d_floor ** (n_exp - 1.0))
+            fn = f_hys + damp * (sqrt_m * sqrt_k_damp) * vn
             if coulomb:
                 base = abs(fn)
             else:
@@ -355,7 +360,7 @@ def _pair_forces_one_row(pair_i, pair_j, pair_shift, n_pairs, box_len, n_owned_e
         else:
             plastic_new = 0.0
             if damp != 0.0:
-                beta = damp * math.sqrt(m_eff * k1) + gamma_n * m_eff
+                beta = damp * (sqrt_m * sqrt_k1) + gamma_n * m_eff
             else:
                 beta = gamma_n * m_eff          # == 0 * sqrt(.) + gamma_n m*, bit for bit
             fn = k1 * delta + beta * vn
@@ -377,7 +382,7 @@ def _pair_forces_one_row(pair_i, pair_j, pair_shift, n_pairs, box_len, n_owned_e
                     fz += sz
                 else:
                     if damp != 0.0:
-                        beta_t = damp * math.sqrt(m_eff * kt) + gamma_t * m_eff
+                        beta_t = damp * (sqrt_m * sqrt_kt) + gamma_t * m_eff
                     else:
                         beta_t = gamma_t * m_eff
                     fx += sx - beta_t * vtx
@@ -426,9 +431,9 @@ def _pair_forces_one_row(pair_i, pair_j, pair_shift, n_pairs, box_len, n_owned_e
         torque[bj, 2] -= ajx * fy - ajy * fx - rjz
         pair_overlap[k] = delta
         pair_fn[k] = fn
-        ratio = delta / min(r_i, r_j)
-        if ratio > max_ratio:
-            max_ratio = ratio
+        r_min = min(r_i, r_j)
+        if delta > max_ratio * r_min:           # (a division only for a new maximum)
+            max_ratio = max(max_ratio, delta / r_min)
         if i < n_owned_elem:
             n_contacts += 1.0
     stats[STAT_MAX_OVERLAP_RATIO] = max_ratio
@@ -595,7 +600,7 @@ def wall_forces_listed(list_elem, list_wall, n_list, elem_pos, elem_radius, elem
         plastic_new = 0.0
         if model == LINEAR:
             kn = params[r, P_K1]
-            beta = params[r, P_DAMP] * math.sqrt(m_eff * kn) + params[r, P_GAMMA_N] * m_eff
+            beta = params[r, P_DAMP] * (math.sqrt(m_eff) * math.sqrt(kn)) + params[r, P_GAMMA_N] * m_eff
             fn = kn * delta + beta * vn
             base = abs(fn)
             k_t = params[r, P_KT]
@@ -621,7 +626,7 @@ def wall_forces_listed(list_elem, list_wall, n_list, elem_pos, elem_radius, elem
             else:
                 d_floor = delta if delta > 1e-3 * r_i else 1e-3 * r_i
                 k_damp = n_exp * k1 * d_floor ** (n_exp - 1.0)
-            beta = params[r, P_DAMP] * math.sqrt(m_eff * k_damp)
+            beta = params[r, P_DAMP] * (math.sqrt(m_eff) * math.sqrt(k_damp))
             fn = f_hys + beta * vn
             if int(params[r, P_FRICTION_LIMIT]) == FRICTION_ADHESIVE:
                 base = f_hys - f0
@@ -653,7 +658,7 @@ def wall_forces_listed(list_elem, list_wall, n_list, elem_pos, elem_radius, elem
                     if model == HERTZ:            # models.tangential_damping
                         beta_t = -2.0 * math.sqrt(5.0 / 6.0) * params[r, P_HERTZ_BETA] * math.sqrt(k_t * m_eff)
                     else:
-                        beta_t = params[r, P_DAMP] * math.sqrt(m_eff * k_t) + params[r, P_GAMMA_T] * m_eff
+                        beta_t = params[r, P_DAMP] * (math.sqrt(m_eff) * math.sqrt(k_t)) + params[r, P_GAMMA_T] * m_eff
                     fx += sx - beta_t * vtx
                     fy += sy - beta_t * vty
                     fz += sz - beta_t * vtz

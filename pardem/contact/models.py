@@ -195,12 +195,14 @@ def normal_force(row, overlap, vn, m_eff, r_eff, plastic_state):
     the total normal force f_n = f_spring + f_damping (N), the force the
     friction limit multiplies (N), the tangential stiffness for the incremental
     spring (N/m), the new EEPA plastic state δ_p^n (m^n) and the EEPA branch (-1 otherwise).
-    Damping never uses the adhesive part of the force (SPEC §2.3).
+    Damping never uses the adhesive part of the force (SPEC §2.3). Dashpots are
+    β = factor·√m*·√k (the square root of m* shared by the normal and tangential dashpots of a
+    contact; the fast loops of ``contact.forces`` hoist √k).
     """
     model = int(row[P_MODEL])
     if model == LINEAR:
         kn = row[P_K1]
-        beta = row[P_DAMP] * math.sqrt(m_eff * kn) + row[P_GAMMA_N] * m_eff
+        beta = row[P_DAMP] * (math.sqrt(m_eff) * math.sqrt(kn)) + row[P_GAMMA_N] * m_eff
         fn = kn * overlap + beta * vn
         return fn, abs(fn), row[P_KT], 0.0, -1
     elif model == HERTZ:
@@ -224,7 +226,7 @@ def normal_force(row, overlap, vn, m_eff, r_eff, plastic_state):
         else:
             d_floor = overlap if overlap > 1e-3 * r_eff else 1e-3 * r_eff
             k_damp = n * k1 * d_floor ** (n - 1.0)
-        beta = row[P_DAMP] * math.sqrt(m_eff * k_damp)
+        beta = row[P_DAMP] * (math.sqrt(m_eff) * math.sqrt(k_damp))
         fn = f_hys + beta * vn
         if int(row[P_FRICTION_LIMIT]) == FRICTION_ADHESIVE:
             base = f_hys - f0
@@ -242,4 +244,4 @@ def tangential_damping(row, k_t, m_eff):
     model = int(row[P_MODEL])
     if model == HERTZ:
         return -2.0 * math.sqrt(5.0 / 6.0) * row[P_HERTZ_BETA] * math.sqrt(k_t * m_eff)
-    return row[P_DAMP] * math.sqrt(m_eff * k_t) + row[P_GAMMA_T] * m_eff
+    return row[P_DAMP] * (math.sqrt(m_eff) * math.sqrt(k_t)) + row[P_GAMMA_T] * m_eff
