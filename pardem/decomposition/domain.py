@@ -115,11 +115,16 @@ def balanced_cuts(counts, edges, parts: int, min_width: float):
     return np.array(cuts)
 
 
+REBALANCE_ABOVE = 1.1      # max/mean owned bodies that triggers a rebalance at a rebuild
+
+
 class MPIDomain:
     """Cartesian domain decomposition on an mpi4py communicator.
 
     ``grid``: processor grid (3 ints) or None to choose it from the box shape;
-    ``balance_every``: rebalance the cut planes every N neighbour rebuilds (0 = off).
+    ``balance_every``: rebalance the cut planes every N neighbour rebuilds, at any rebuild where
+    the owned body counts exceed ``REBALANCE_ABOVE`` × their mean, and when the domain is
+    configured (new scene, restored checkpoint); 0 = off.
     """
 
     def __init__(self, comm=None, grid=None, balance_every=10):
@@ -154,6 +159,11 @@ class MPIDomain:
             self.grid = choose_grid(lengths, self.size, halo, sim.periodic)
         self.cuts = [np.linspace(sim.box_lo[a], sim.box_hi[a], self.grid[a] + 1) for a in range(3)]
         self.coords = np.unravel_index(self.rank, self.grid)
+        if self.balance_every > 0:
+            # every rank holds every body here (a new scene or a restored checkpoint): cut at equal
+            # counts now rather than at the first rebuild, which a quasi-static stage may reach only
+            # after thousands of steps (each rank's histogram counts all bodies: same cuts)
+            self.balance(sim)
 
     def owner_of(self, com) -> np.ndarray:
         com = np.atleast_2d(com)
@@ -174,8 +184,16 @@ class MPIDomain:
     def before_rebuild(self, sim):
         self.halo = sim.ghost_layer()
         self._rebuilds += 1
-        if self.balance_every > 0 and (self._rebuilds - 1) % self.balance_every == 0:
-            self.balance(sim)
+        if self.balance_every > 0:
+            due = (self._rebuilds - 1) % self.balance_every == 0
+            if not due:
+                # also whenever the bodies drifted out of balance (a settling fill, a compacting bed)
+                t0 = time.perf_counter()
+                counts = self.comm.allgather(int(sim.n_bodies))
+                self.comm_time_s += time.perf_counter() - t0
+                due = max(counts) > REBALANCE_ABOVE * (sum(counts) / len(counts))
+            if due:
+                self.balance(sim)
         for a in range(3):
             if self.grid[a] > 1 and np.min(np.diff(self.cuts[a])) < self.halo * (1 - 1e-12):
                 raise SceneError(f"decomposition: a subdomain became thinner than the ghost layer "
