@@ -3,9 +3,10 @@
     python experiments/silo/diagnose_wall_overlap.py run PRESET --out DIR [--set ...]
 
 Runs ``pardem`` (same arguments as the command line) with a hook on the engine's overlap stop: before it
-raises, every owned sphere that overlaps an active wall by more than half its radius is printed with
-the wall's index and name, the overlap / radius, its distance from the wall's reference point in the
-wall's plane (rho, m), its height above the wall point (m) and its body's velocity (m/s). One rank.
+raises, every owned sphere whose overlap with an active wall is at least min(r/2, the ratio that stopped
+the run) times its radius r is printed with the wall's index and name, the overlap / radius, its distance
+from the wall's reference point in the wall's plane (rho, m), its height above the wall point (m) and its
+body's velocity (m/s). One rank.
 """
 import os
 import sys
@@ -27,7 +28,7 @@ def _report_then_raise(self, worst_ratio):
         for i in range(self.n_elem_owned):
             p, r = self.elem_pos[i], self.elem_radius[i]
             d = wall_overlap(self.wall_type[w], g, s[0], s[1], s[2], p[0], p[1], p[2], r)[0]
-            if d > 0.5 * r:
+            if d >= min(0.5, worst_ratio) * r:
                 rho = float(np.hypot(p[0] - g[0] - s[0], p[1] - g[1] - s[1]))
                 print(f"DIAG wall {w} {getattr(wl, 'name', '?')}: element {i} overlap/r {d / r:.3f} rho {rho:.5f} m "
                       f"height {p[2] - g[2] - s[2]:+.5f} m body velocity {self.body_vel[self.elem_body[i]]}", flush=True)
