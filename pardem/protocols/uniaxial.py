@@ -191,7 +191,7 @@ def read_measured(path: str, key: str) -> dict:
                 raise ConfigError(f"{key}: {path} line {n}: {col} = {r[col]!r} is not a number")
             vals.append(v)
         out[col] = np.array(vals)
-    out["label"] = os.path.basename(path)
+    out["label"] = os.path.splitext(os.path.basename(path))[0]      # the legend entry: the file's name
     return out
 
 

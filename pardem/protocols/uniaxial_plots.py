@@ -97,7 +97,7 @@ def plot_all(base, dirs, levels, measured=None):
         ax.plot([lv["sigma1_kPa"] for lv in levels], [lv["sigma_u_kPa"] for lv in levels], "o-", label="pardem")
     if measured is not None:         # pardem.protocols.uniaxial.read_measured
         ax.errorbar(measured["sigma1_kPa"], measured["sigma_u_kPa"], yerr=measured.get("std_kPa"), fmt="s",
-                    color="0.3", capsize=3, label=f"measured ({measured['label']})")
+                    color="0.3", capsize=3, label=measured["label"])
     ax.set_xlabel("consolidation stress σ1 (kPa)")
     ax.set_ylabel("unconfined strength σ_u (kPa)")
     ax.set_title("Flow function")
