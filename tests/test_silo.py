@@ -35,10 +35,24 @@ def test_tiny_silo_discharges(tmp_path):
     assert r.returncode == 0, r.stderr
     s = json.loads((out / "summary.json").read_text())
     assert s["discharged_bodies"] > 50 and not s["arched"]
+    # the flat bottom keeps a dead zone: if the flow ended, nothing is left over the orifice
+    assert not s["flow_stopped"] or s["bodies_over_orifice"] == 0
     assert s["flow_rate_kg_s"] > 0 and 1000 < s["bulk_density_kg_m3"] < 2000
     # order of magnitude against Beverloo (the full validation with tolerances is the experiment)
     assert 0.3 < s["flow_rate_kg_s"] / s["beverloo_kg_s"] < 3
     assert (out / "plots" / "discharge.png").stat().st_size > 5000
+
+
+def test_jammed_orifice_is_an_arch(tmp_path):
+    """D0/d = 2: spheres jam over the orifice; the stop is an arch, with bodies over the orifice."""
+    out = tmp_path / "jam"
+    r = subprocess.run([sys.executable, "-m", "pardem.cli", "run", str(TINY), "--out", str(out),
+                        "--set", "silo.orifice_diameter=0.004"], capture_output=True, text=True, cwd=ROOT,
+                       timeout=900)
+    assert r.returncode == 0, r.stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert s["flow_stopped"] and s["arched"] and s["bodies_over_orifice"] > 0
+    assert s["discharged_bodies"] < 30
 
 
 @pytest.mark.parametrize("key,value,fragment", [

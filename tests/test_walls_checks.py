@@ -43,16 +43,27 @@ def test_plane_orifice_and_disk():
     assert d == pytest.approx(0.05) and nx == pytest.approx(1.0)
     assert wall_overlap(PLANE, g, 0, 0, 0, 3.5, 0.0, 0.05, 0.1)[0] == 0.0       # beyond the disk
     assert wall_overlap(PLANE, g, 0, 0, 1.0, 2.0, 0.0, 1.05, 0.1)[0] == pytest.approx(0.05)  # moved wall
-    # a sphere that passed the orifice and slid outward under the plate touches the rim edge,
-    # never the face above it (was: face contact with an overlap of r - d > r)
+    # a plate with an orifice is two-sided: a sphere that passed the hole and moved under the plate
+    # touches its back face (overlap r - |d|, normal +n), continuously with the front face at d = 0;
+    # inside the hole radius it touches the rim edge from either side (was: a one-sided plate whose
+    # face contact jumped to an overlap of about r when a body came back up from below)
     r = 0.1
-    for x, z in ((1.05, -0.03), (0.98, -0.045), (1.2, -0.02)):
+    for x, z in ((0.98, -0.045), (0.95, 0.03), (0.99, -0.09)):                     # rim, both sides
         d, nx, ny, nz = wall_overlap(PLANE, g, 0, 0, 0, x, 0.0, z, r)
         rim = math.hypot(x - 1.0, z)
         assert d == pytest.approx(max(0.0, r - rim), abs=1e-15), (x, z)
         if d > 0:
             assert (nx, nz) == pytest.approx(((1.0 - x) / rim, -z / rim))
-    assert wall_overlap(PLANE, g, 0, 0, 0, 2.0, 0.0, -0.03, r)[0] == 0.0         # under the plate, far from the rim
+    for x, z in ((1.05, -0.03), (2.0, -0.07), (1.2, -0.02)):                       # back face
+        d, nx, ny, nz = wall_overlap(PLANE, g, 0, 0, 0, x, 0.0, z, r)
+        assert d == pytest.approx(r + z) and (nx, ny, nz) == (0.0, 0.0, 1.0), (x, z)
+    assert wall_overlap(PLANE, g, 0, 0, 0, 2.0, 0.0, -0.1, r)[0] == 0.0            # a radius below
+    zs = np.linspace(-0.099, 0.099, 397)                                            # rising through
+    ov = np.array([wall_overlap(PLANE, g, 0, 0, 0, 2.0, 0.0, z, r)[0] for z in zs])
+    assert np.allclose(ov, r - np.abs(zs)) and np.max(np.abs(np.diff(ov))) < 1e-3
+    solid = _geom(kind="plane", point=(0, 0, 0), normal=(0, 0, 1))                 # no hole: one-sided
+    assert wall_overlap(PLANE, solid, 0, 0, 0, 2.0, 0.0, -0.03, r)[0] == pytest.approx(0.13)
+    assert wall_overlap(PLANE, solid, 0, 0, 0, 2.0, 0.0, -0.07, r)[0] == 0.0
 
 
 def _bed(n=1, k=1000.0):

@@ -9,8 +9,10 @@ settles (``count`` spheres or paired particles; with a ``[scaling]`` table
 the count is given at the reference size and becomes ``count s^-3`` particles
 s times larger, as in the uniaxial protocol). Optionally a top plate consolidates the fill to ``surcharge_kPa``
 first. Opening removes the gate; bodies that fall ``2 d`` below the orifice
-are counted and removed. Discharge stops at ``discharge_time`` or when the
-flow has stopped for ``arch_time`` with bodies still in the bin (an arch).
+are counted and removed. Discharge stops at ``discharge_time``, when the bin is
+empty, or when no body has left for ``arch_time``: an arch (``arched``) if bodies
+remain over the orifice (inside its radius, above its plane), else the flow ended
+with only the dead zone (or a rathole) left (``flow_stopped`` without ``arched``).
 
 Results (``summary.json``): discharged mass against time, the steady flow
 rate W (kg/s, slope of the discharged mass between 20 % and 80 % of the
@@ -294,7 +296,14 @@ def _silo_stages(P: ProtocolRun, cfg: dict, silo: dict, out_dir: str) -> dict:
         if remaining == 0:
             return True
         if sim.time - discharged["last_change"] > silo["arch_time"]:
-            discharged["arched"] = True
+            # the flow stopped: an arch if bodies remain over the orifice (inside its radius, above
+            # its plane); otherwise the silo has emptied down to its dead zone (or a rathole)
+            pos = sim.body_pos[: sim.n_bodies]
+            r0 = 0.5 * silo["orifice_diameter"]
+            over = (pos[:, 0] ** 2 + pos[:, 1] ** 2 < r0 * r0) & (pos[:, 2] > 0.0)
+            discharged["bodies_over_orifice"] = int(sim.domain.sum(int(over.sum())))
+            discharged["arched"] = discharged["bodies_over_orifice"] > 0
+            discharged["flow_stopped"] = True
             return True
         return False
 
@@ -313,6 +322,8 @@ def _silo_stages(P: ProtocolRun, cfg: dict, silo: dict, out_dir: str) -> dict:
             "bottom_stress_at_open_Pa": st.get("bottom_stress", math.nan),
             "solid_density_kg_m3": density,
             "orifice_over_d": silo["orifice_diameter"] / d, "arched": bool(discharged.get("arched", False)),
+            "flow_stopped": bool(discharged.get("flow_stopped", False)),
+            "bodies_over_orifice": discharged.get("bodies_over_orifice"),
             "discharged_bodies": discharged["count"], "discharged_mass_kg": discharged["mass"],
             "bodies": silo["count"], "hopper_half_angle_deg": silo.get("hopper_half_angle_deg"),
             "wall_time_s": None, "ranks": sim.domain.size,

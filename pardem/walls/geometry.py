@@ -50,7 +50,10 @@ def wall_overlap(wtype, geom, sx, sy, sz, cx, cy, cz, radius):
     rz = cz - pz
     if wtype == PLANE:
         d = rx * ax + ry * ay + rz * az
-        if d >= radius or d < -0.5 * radius:
+        hole = geom[7]
+        # a solid plane is one-sided (a centre up to r/2 behind it still touches its face); a
+        # plate with an orifice is two-sided, since bodies pass the hole and move under it
+        if d >= radius or d < (-radius if hole > 0.0 else -0.5 * radius):
             return 0.0, 0.0, 0.0, 0.0
         qx = rx - d * ax
         qy = ry - d * ay
@@ -59,11 +62,12 @@ def wall_overlap(wtype, geom, sx, sy, sz, cx, cy, cz, radius):
         disk = geom[6]
         if disk > 0.0 and rho > disk:
             return 0.0, 0.0, 0.0, 0.0
-        hole = geom[7]
-        if hole > 0.0 and (rho < hole or d < 0.0):
-            # contact with the orifice rim: nearest point of the rim circle; also for a centre
-            # behind the plate (a sphere that passed the orifice and slid outward under it touches
-            # the rim edge, never the face it came through)
+        if hole > 0.0 and d < 0.0 and rho >= hole:
+            # behind a plate with an orifice (a body that passed the hole and moved under the
+            # plate): its back face, overlap r - |d|, continuous with the front face at d = 0
+            return radius + d, ax, ay, az
+        if hole > 0.0 and rho < hole:
+            # contact with the orifice rim, from either side: nearest point of the rim circle
             if rho < 1e-300:
                 return 0.0, 0.0, 0.0, 0.0
             ex = hole * qx / rho - rx
@@ -128,9 +132,10 @@ def wall_candidate(wtype, geom, sx, sy, sz, cx, cy, cz, radius, margin):
     ry = cy - py
     rz = cz - pz
     if wtype == PLANE:
-        # disk and orifice limits ignored (conservative); rim contacts have |d| < radius
+        # disk and orifice limits ignored (conservative); rim and back-face contacts have |d| < radius
         d = rx * ax + ry * ay + rz * az
-        return d < radius + margin and d >= -0.5 * radius - margin
+        lo = -radius if geom[7] > 0.0 else -0.5 * radius
+        return d < radius + margin and d >= lo - margin
     elif wtype == CYLINDER:
         h = rx * ax + ry * ay + rz * az
         if h < geom[7] - margin or h > geom[8] + margin:
