@@ -684,7 +684,8 @@ def _run_levels(cfg, uni, comm, out_dir, todo, progress, stop, restart, parallel
             if restart is not None and os.path.exists(os.path.join(ldir, "result.json")):
                 continue                               # finished before the interruption
             try:
-                run_level(cfg, uni, sub, out_dir, lv, progress, stop, _part_restart(ldir, restart, sub.rank))
+                run_level(cfg, uni, sub, out_dir, lv, progress, stop,
+                          _part_restart(ldir, restart, sub.rank if sub is not None else 0))
             except Interrupted as exc:
                 interrupted = exc
                 break
