@@ -168,7 +168,9 @@ def compare(results):
             r[f"unconfined_{pct}pct_error"] = float(np.interp(e, u["strain"], u["sigma"])
                                                     / np.interp(e, u_ref["strain"], u_ref["sigma"]) - 1) \
                 if ok else float("nan")
-        r["sigma_u_error"] = (r["sigma_u_kPa"] - ref["sigma_u_kPa"]) / ref["sigma_u_kPa"]
+        # a cohesionless reference has no unconfined strength (its sample collapses): no relative error
+        r["sigma_u_error"] = (r["sigma_u_kPa"] - ref["sigma_u_kPa"]) / ref["sigma_u_kPa"] \
+            if ref["sigma_u_kPa"] > 0 else float("nan")
         e, s = confined_curve(r["out"])
         grid = e_ref[(e_ref >= e.min()) & (e_ref <= e.max())] if e.size else e_ref[:0]
         r["confined_rms_kPa"] = float(np.sqrt(np.mean((np.interp(grid, e, s) - np.interp(grid, e_ref, s_ref)) ** 2))) \
