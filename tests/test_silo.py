@@ -30,8 +30,9 @@ def test_beverloo_and_flow_rate_formulas():
 
 def test_tiny_silo_discharges(tmp_path):
     out = tmp_path / "silo"
-    r = subprocess.run([sys.executable, "-m", "pardem.cli", "run", str(TINY), "--out", str(out)],
-                       capture_output=True, text=True, cwd=ROOT, timeout=900)
+    r = subprocess.run([sys.executable, "-m", "pardem.cli", "run", str(TINY), "--out", str(out),
+                        "--set", "output.snapshot_interval=4000"], capture_output=True, text=True, cwd=ROOT,
+                       timeout=900)
     assert r.returncode == 0, r.stderr
     s = json.loads((out / "summary.json").read_text())
     assert s["discharged_bodies"] > 50 and not s["arched"]
@@ -41,6 +42,14 @@ def test_tiny_silo_discharges(tmp_path):
     # order of magnitude against Beverloo (the full validation with tolerances is the experiment)
     assert 0.3 < s["flow_rate_kg_s"] / s["beverloo_kg_s"] < 3
     assert (out / "plots" / "discharge.png").stat().st_size > 5000
+    assert (out / "plots" / "snapshot.png").stat().st_size > 5000         # slab pictures of the discharge
+    from pardem.io.reader import read_snapshot
+    import h5py
+    with h5py.File(out / "output.h5", "r") as f:                          # ParaView snapshots (+ XDMF)
+        names = sorted(k for k in f["snapshots"].keys())
+    assert len(names) >= 3 and (out / "output.xdmf").exists()
+    first, last = read_snapshot(str(out / "output.h5"), 0), read_snapshot(str(out / "output.h5"), -1)
+    assert len(last["id"]) < len(first["id"])                               # discharged bodies are gone
 
 
 def test_jammed_orifice_is_an_arch(tmp_path):

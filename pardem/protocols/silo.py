@@ -203,6 +203,7 @@ def run_silo(raw: dict, out_dir: str, comm=None, overwrite=False, restart=None) 
     try:
         P = ProtocolRun("silo", scene, out_dir, None, recorder, progress, stop, params=silo, output=cfg["output"],
                         hint=f"continue with the same command and --restart {out_dir}")
+        P.frames = []                       # slab pictures for plots/snapshot.png (not checkpointed)
         if ck is not None:
             P.restore(ck)
         else:
@@ -222,6 +223,7 @@ def run_silo(raw: dict, out_dir: str, comm=None, overwrite=False, restart=None) 
             json.dump(summary, fh, indent=2)
         times, masses = summary["discharge_curve"]["time_s"], summary["discharge_curve"]["mass_kg"]
         _plot(out_dir, times, masses, summary["flow_rate_kg_s"], summary["beverloo_kg_s"], summary["arched"])
+        plot_slices(out_dir, P.frames, silo)
         print(f"pardem: silo: W = {summary['flow_rate_kg_s']:.4g} kg/s, Beverloo {summary['beverloo_kg_s']:.4g} "
               f"kg/s, {'ARCHED' if summary['arched'] else 'discharging'}; results in {out_dir}")
     return summary
@@ -275,13 +277,37 @@ def _silo_stages(P: ProtocolRun, cfg: dict, silo: dict, out_dir: str) -> dict:
         results.append(P.run(Stage("surcharge", lambda _: sim.walls[i_lid].motion.done, silo["settle_max_time"],
                                    enter=surcharge, record_interval=silo["measure_interval"])))
 
+    snap_every = cfg["output"].get("snapshot_interval", 0)
+    snaps = {"writer": None, "last": None}
+
+    def snapshot():
+        """An HDF5 snapshot (``DIR/output.h5`` + XDMF for ParaView) every ``output.snapshot_interval``
+        steps of the discharge (collective); appends to the file after a restart."""
+        if not snap_every:
+            return
+        if snaps["writer"] is None:
+            from pardem.io.snapshot import SnapshotWriter
+            ensure_dir(out_dir)                      # every rank (makedirs with exist_ok)
+            path = os.path.join(out_dir, "output.h5")
+            resumed = "t_open" in discharged and sim.time > discharged["t_open"] and os.path.exists(path)
+            snaps["writer"] = SnapshotWriter(path, sim, mode="a" if resumed else "w")
+        if snaps["last"] is None or sim.step_count - snaps["last"] >= snap_every:
+            snaps["writer"].write_snapshot(sim)
+            snaps["last"] = sim.step_count
+
     def open_gate(_):
         st["bottom_stress"] = measure(None)["bottom_stress_Pa"]    # the fill's stress on the base before opening
+        P.frames.append(("at opening", slice_frame(sim, d)))
         sim.set_wall_active("gate", False)
         discharged["t_open"] = sim.time
         discharged["last_change"] = sim.time
+        snapshot()
 
     def discharge_done(_):
+        snapshot()
+        if not snaps.get("mid") and discharged["count"] >= 0.3 * silo["count"]:     # a frame of the flow
+            snaps["mid"] = True
+            P.frames.append((f"{sim.time - discharged['t_open']:.3g} s after opening", slice_frame(sim, d)))
         n = sim.n_bodies
         below = sim.body_pos[:n, 2] < -2 * d
         out_n = int(sim.domain.sum(int(below.sum())))
@@ -313,6 +339,9 @@ def _silo_stages(P: ProtocolRun, cfg: dict, silo: dict, out_dir: str) -> dict:
                                    check_interval=200, record_interval=silo["measure_interval"]),
                              describe=lambda m: f"discharged {m['discharged_bodies']} bodies, "
                                                 f"{m['discharged_mass_kg']:.4g} kg"))
+        P.frames.append((f"{sim.time - discharged.get('t_open', sim.time):.3g} s after opening", slice_frame(sim, d)))
+    if snaps["writer"] is not None:
+        snaps["writer"].close()
     rho_bulk = st.get("rho_bulk", math.nan)        # nan: the fill became unstable
     W = flow_rate(times, masses)
     predicted = beverloo(rho_bulk, silo["orifice_diameter"], d, silo["beverloo_C"], silo["beverloo_k"])
@@ -329,6 +358,52 @@ def _silo_stages(P: ProtocolRun, cfg: dict, silo: dict, out_dir: str) -> dict:
             "wall_time_s": None, "ranks": sim.domain.size,
             "bodies_per_rank_at_open": None, "stages": [r.__dict__ for r in results],
             "discharge_curve": {"time_s": times, "mass_kg": masses}}
+
+
+def slice_frame(sim, d: float) -> dict:
+    """The bodies of the slab |y| < d through the silo's axis, gathered on every rank (collective):
+    x, z (m) and speed (m/s) per body, for a picture."""
+    n = sim.n_bodies
+    sel = np.abs(sim.body_pos[:n, 1]) < d
+    local = (sim.body_pos[:n, 0][sel], sim.body_pos[:n, 2][sel], np.linalg.norm(sim.body_vel[:n][sel], axis=1))
+    parts = sim.domain.allgather(local)
+    return {k: np.concatenate([p[i] for p in parts]) for i, k in enumerate(("x", "z", "speed"))}
+
+
+def plot_slices(out_dir, frames, silo):
+    """``plots/snapshot.png``: the slab through the axis at the given moments, bodies drawn at their
+    size (paired bodies as one circle of the particle diameter), coloured by speed."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.collections import EllipseCollection
+    if not frames:
+        return
+    d = silo["particle_diameter"]
+    R, r0 = 0.5 * silo["diameter"], 0.5 * silo["orifice_diameter"]
+    top = max(float(np.max(f["z"])) if f["z"].size else 0.0 for _, f in frames) + d
+    vmax = max([float(np.max(f["speed"])) for _, f in frames if f["speed"].size] + [1e-9])
+    fig, axes = plt.subplots(1, len(frames), figsize=(3.2 * len(frames) + 1.0, 4.6), squeeze=False)
+    for ax, (label, f) in zip(axes[0], frames):
+        xy = np.column_stack([f["x"], f["z"]]) * 1e3
+        col = EllipseCollection(np.full(len(xy), d * 1e3), np.full(len(xy), d * 1e3), np.zeros(len(xy)),
+                                units="xy", offsets=xy, offset_transform=ax.transData, cmap="viridis")
+        col.set_array(f["speed"])
+        col.set_clim(0.0, vmax)
+        ax.add_collection(col)
+        for sgn in (-1, 1):
+            ax.plot([sgn * R * 1e3] * 2, [0, top * 1e3], "k-", lw=1.5)
+            ax.plot([sgn * r0 * 1e3, sgn * R * 1e3], [0, 0], "k-", lw=2.5)
+        ax.set_xlim(-1.05 * R * 1e3, 1.05 * R * 1e3)
+        ax.set_ylim(-3 * d * 1e3, top * 1e3)
+        ax.set_aspect("equal")
+        ax.set_title(label, fontsize=9)
+        ax.set_xlabel("x (mm)")
+    axes[0][0].set_ylabel("z (mm)")
+    fig.colorbar(col, ax=axes[0].tolist(), label="speed (m/s)", shrink=0.8)
+    ensure_dir(os.path.join(out_dir, "plots"))
+    fig.savefig(os.path.join(out_dir, "plots", "snapshot.png"), dpi=110)
+    plt.close(fig)
 
 
 def _plot(out_dir, times, masses, W, predicted, arched):
