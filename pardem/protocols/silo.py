@@ -305,7 +305,9 @@ def _silo_stages(P: ProtocolRun, cfg: dict, silo: dict, out_dir: str) -> dict:
 
     def discharge_done(_):
         snapshot()
-        if not snaps.get("mid") and discharged["count"] >= 0.3 * silo["count"]:     # a frame of the flow
+        if not snaps.get("mid") and (discharged["count"] >= 0.3 * silo["count"] or
+                                     sim.time - discharged["t_open"] >= 0.5 * silo["discharge_time"]):
+            # a frame of the flow: 30 % of the bodies out or half the discharge time
             snaps["mid"] = True
             P.frames.append((f"{sim.time - discharged['t_open']:.3g} s after opening", slice_frame(sim, d)))
         n = sim.n_bodies
