@@ -584,13 +584,7 @@ class Simulation:
         self.body_torque[:] = 0.0
         self._stats[:] = 0.0
         add_gravity(self.body_force[:nb], self.body_mass[:nb], self.gravity[0], self.gravity[1], self.gravity[2])
-        v = self.verlet
-        pair_forces(v.pair_i, v.pair_j, v.pair_shift, v.n, self._box_len, self.n_elem_owned,
-                    self.elem_pos, self.elem_radius, self.elem_body, self.elem_material,
-                    self.body_pos, self.body_vel, self.body_omega, self.body_mass, self.body_inertia_scalar,
-                    self.mat_row, self.params, self.pair_history, self.dt,
-                    self.body_force, self.body_torque, self.pair_overlap, self.pair_fn, self._stats,
-                    self._pp_fast_row, self._pp_spheres)
+        self._pair_kernel(self.pair_history, self.body_force, self.body_torque, self._stats)
         if len(self.walls):
             self.wall_partial_count[:] = 0
             self.wall_contacts[:] = 0
@@ -884,12 +878,18 @@ class Simulation:
         """Pair overlaps and normal forces (read by measurements: coordination number, tensile
         forces) at the restored state, evaluated into scratch copies so that the restored
         forces, torques, contact history and statistics stay exactly as checkpointed."""
-        v = self.verlet
-        if v is None or v.n == 0:
+        if self.verlet is None or self.verlet.n == 0:
             return
+        self._pair_kernel(self.pair_history.copy(), np.zeros_like(self.body_force),
+                          np.zeros_like(self.body_torque), self._stats.copy())
+
+    def _pair_kernel(self, history, force, torque, stats):
+        """:func:`pair_forces` over the current pair list into the given history, force, torque and
+        statistics arrays (per-pair overlaps and normal forces always land in ``pair_overlap`` and
+        ``pair_fn``)."""
+        v = self.verlet
         pair_forces(v.pair_i, v.pair_j, v.pair_shift, v.n, self._box_len, self.n_elem_owned,
                     self.elem_pos, self.elem_radius, self.elem_body, self.elem_material,
                     self.body_pos, self.body_vel, self.body_omega, self.body_mass, self.body_inertia_scalar,
-                    self.mat_row, self.params, self.pair_history.copy(), self.dt,
-                    np.zeros_like(self.body_force), np.zeros_like(self.body_torque), self.pair_overlap,
-                    self.pair_fn, self._stats.copy(), self._pp_fast_row, self._pp_spheres)
+                    self.mat_row, self.params, history, self.dt, force, torque, self.pair_overlap,
+                    self.pair_fn, stats, self._pp_fast_row, self._pp_spheres)

@@ -241,12 +241,16 @@ def test_asymmetric_clump_keeps_dlm_and_conserves():
     from pardem.particles.shapes import clump_template
     tmpl = clump_template([[0, 0, 0], [0.7 * D, 0, 0], [0.2 * D, 0.6 * D, 0]], [0.5 * D, 0.4 * D, 0.3 * D],
                           resolution=300)
-    sim = Simulation([-1] * 3, [1] * 3, gravity=(0, 0, 0), skin=1e-4)
-    sim.add_material("p", RHO)
-    sim.set_contact("p", "p", linear_row(1000.0, 0.0, 0.5))
-    sim.add_bodies(tmpl, "p", [[0, 0, 0]], omega=[[30.0, 50.0, -20.0]])
-    sim.dt = 2e-5
-    sim.setup()
+    def spinning():
+        sim = Simulation([-1] * 3, [1] * 3, gravity=(0, 0, 0), skin=1e-4)
+        sim.add_material("p", RHO)
+        sim.set_contact("p", "p", linear_row(1000.0, 0.0, 0.5))
+        sim.add_bodies(tmpl, "p", [[0, 0, 0]], omega=[[30.0, 50.0, -20.0]])
+        sim.dt = 2e-5
+        sim.setup()
+        return sim
+
+    sim = spinning()
     I = sim.body_inertia[0].copy()
     assert I[0] != I[1] and I[1] != I[2] and I[0] != I[2]
     q0 = sim.body_quat[0].copy()
@@ -256,12 +260,7 @@ def test_asymmetric_clump_keeps_dlm_and_conserves():
     w, x, y, z = q0                                   # the engine's update is the DLM one, bit for bit
     for _ in range(3):
         w, x, y, z = _free_rotation(w, x, y, z, L0[0], L0[1], L0[2], I[0], I[1], I[2], sim.dt)
-    sim2 = Simulation([-1] * 3, [1] * 3, gravity=(0, 0, 0), skin=1e-4)
-    sim2.add_material("p", RHO)
-    sim2.set_contact("p", "p", linear_row(1000.0, 0.0, 0.5))
-    sim2.add_bodies(tmpl, "p", [[0, 0, 0]], omega=[[30.0, 50.0, -20.0]])
-    sim2.dt = 2e-5
-    sim2.setup()
+    sim2 = spinning()
     sim2.run(steps=3)
     assert np.array_equal(sim2.body_quat[0], np.array([w, x, y, z]))
     R = quat_to_matrix(sim.body_quat[0].copy())

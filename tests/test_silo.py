@@ -28,13 +28,18 @@ def test_beverloo_and_flow_rate_formulas():
     assert flow_rate(t, m) == pytest.approx(1.0, rel=1e-9)
 
 
+def _run_tiny(out, *sets):
+    """`pardem run` of the tiny silo with ``--set`` values; returns its summary."""
+    args = [a for kv in sets for a in ("--set", kv)]
+    r = subprocess.run([sys.executable, "-m", "pardem.cli", "run", str(TINY), "--out", str(out), *args],
+                       capture_output=True, text=True, cwd=ROOT, timeout=900)
+    assert r.returncode == 0, r.stderr
+    return json.loads((out / "summary.json").read_text())
+
+
 def test_tiny_silo_discharges(tmp_path):
     out = tmp_path / "silo"
-    r = subprocess.run([sys.executable, "-m", "pardem.cli", "run", str(TINY), "--out", str(out),
-                        "--set", "output.snapshot_interval=4000"], capture_output=True, text=True, cwd=ROOT,
-                       timeout=900)
-    assert r.returncode == 0, r.stderr
-    s = json.loads((out / "summary.json").read_text())
+    s = _run_tiny(out, "output.snapshot_interval=4000")
     assert s["discharged_bodies"] > 50 and not s["arched"]
     # the flat bottom keeps a dead zone: if the flow ended, nothing is left over the orifice
     assert not s["flow_stopped"] or s["bodies_over_orifice"] == 0
@@ -54,12 +59,7 @@ def test_tiny_silo_discharges(tmp_path):
 
 def test_jammed_orifice_is_an_arch(tmp_path):
     """D0/d = 2: spheres jam over the orifice; the stop is an arch, with bodies over the orifice."""
-    out = tmp_path / "jam"
-    r = subprocess.run([sys.executable, "-m", "pardem.cli", "run", str(TINY), "--out", str(out),
-                        "--set", "silo.orifice_diameter=0.004"], capture_output=True, text=True, cwd=ROOT,
-                       timeout=900)
-    assert r.returncode == 0, r.stderr
-    s = json.loads((out / "summary.json").read_text())
+    s = _run_tiny(tmp_path / "jam", "silo.orifice_diameter=0.004")
     assert s["flow_stopped"] and s["arched"] and s["bodies_over_orifice"] > 0
     assert s["discharged_bodies"] < 30
 
