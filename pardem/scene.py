@@ -343,6 +343,7 @@ def run_scene(cfg: dict, out_dir: str, steps=None, until=None, comm=None, overwr
         "bodies": int(sim.domain.sum(sim.n_bodies)), "spheres": int(sim.domain.sum(sim.n_elem_owned)),
         "contacts": sim.contacts, "grid": list(sim.domain.grid), "bodies_per_rank": work,
         "max_over_mean_bodies": float(max(work) / (sum(work) / len(work))) if sum(work) else 1.0,
+        "load_balance": sim.domain.load_report(sim),
         "coordination_number": coordination_number(sim), "kinetic_energy_J": kinetic_energy(sim),
         "inserted": scene.inserted, "not_inserted": int(sum(p["remaining"] for p in scene.pending)),
         "wall_forces_N": {w.name: sim.wall_force[k].tolist() for k, w in enumerate(sim.walls)},

@@ -121,13 +121,24 @@ def test_rank_invariance_4_ranks_and_load_balance():
     _invariance(400, 900)
 
 
-@pytest.mark.mpi(n=4, timeout=900)
-def test_load_balance_silo_column():
-    """Bodies only in the lower third of a tall column: balancing ends with max/mean <= 1.15."""
+def test_load_record_weights_by_steps():
+    from pardem.decomposition.domain import LoadRecord
+    rec = LoadRecord()
+    rec.add(0, [(10, 100), (10, 100)])          # the first sample only starts the record
+    rec.add(100, [(15, 120), (5, 80)])           # 100 steps at max/mean 1.5 (bodies), 1.2 (pairs)
+    rec.add(400, [(10, 100), (10, 100)])         # 300 steps balanced
+    r = rec.report([(10.0, 1.0), (8.0, 2.0)], balances=3, balance_every=10)
+    assert r["bodies_max_over_mean"] == pytest.approx((100 * 15 + 300 * 10) / (100 * 10 + 300 * 10))
+    assert r["pairs_max_over_mean"] == pytest.approx((100 * 120 + 300 * 100) / (400 * 100))
+    assert r["compute_time_s"] == [9.0, 6.0] and r["compute_time_max_over_mean"] == pytest.approx(9.0 / 7.5)
+    assert r["balances"] == 3 and r["comm_time_s"] == [1.0, 2.0]
+
+
+def _silo_column(balance_every):
     from mpi4py import MPI
     from pardem.decomposition.domain import MPIDomain
     sim = Simulation([0, 0, 0], [0.01, 0.01, 0.09], gravity=(0, 0, -9.81),
-                     domain=MPIDomain(MPI.COMM_WORLD, balance_every=1))
+                     domain=MPIDomain(MPI.COMM_WORLD, balance_every=balance_every))
     sim.add_material("p", 2500.0)
     sim.add_material("w", 7800.0)
     sim.set_contact("p", "p", eepa_row(1000.0, 3500.0, 0.0, 0.0, mu=0.3))
@@ -138,9 +149,23 @@ def test_load_balance_silo_column():
     sim.add_bodies(tmpl, "p", com)
     sim.set_time_step(fraction=0.2)
     sim.run(steps=300)
+    return sim
+
+
+@pytest.mark.mpi(n=4, timeout=900)
+def test_load_balance_silo_column():
+    """Bodies only in the lower third of a tall column: balancing ends with max/mean <= 1.15; without
+    it the lowest rank holds 3/4 of the bodies (the run's load report says so)."""
+    sim = _silo_column(balance_every=1)
     work = sim.domain.work_per_rank(sim)
     assert sim.domain.grid == (1, 1, 4)
     assert max(work) / np.mean(work) <= 1.15, work
+    balanced = sim.domain.load_report(sim)
+    assert balanced["bodies_max_over_mean"] <= 1.15 and balanced["balances"] >= 1, balanced
+    unbalanced = _silo_column(balance_every=0)
+    off = unbalanced.domain.load_report(unbalanced)
+    assert off["balances"] == 0 and 2.5 <= off["bodies_max_over_mean"] <= 4.0, off
+    assert off["pairs_max_over_mean"] > 2.0 * balanced["pairs_max_over_mean"], (off, balanced)
 
 
 @pytest.mark.mpi(n=3)

@@ -118,6 +118,39 @@ def balanced_cuts(counts, edges, parts: int, min_width: float):
 REBALANCE_ABOVE = 1.1      # max/mean owned bodies that triggers a rebalance at a rebuild
 
 
+class LoadRecord:
+    """Step-weighted load balance of a run: at every rebuild the owned bodies and listed pairs of
+    each rank (they stay fixed between rebuilds) are weighted by the steps since the previous one.
+
+    ``max/mean`` of a quantity over the run is Σ steps·max over ranks / Σ steps·mean: the slowdown
+    against a perfect balance if the work were proportional to it. The measured counterpart is
+    the compute time (step wall time less time inside MPI calls) of the slowest rank over the mean.
+    """
+
+    def __init__(self):
+        self.sums = np.zeros(4)      # Σ steps·max bodies, Σ steps·mean bodies, same for pairs
+        self.step = None             # step of the last sample
+
+    def add(self, step: int, counts) -> None:
+        if self.step is not None and step > self.step:
+            c = np.asarray(counts, dtype=float)
+            w = step - self.step
+            self.sums += w * np.array([c[:, 0].max(), c[:, 0].mean(), c[:, 1].max(), c[:, 1].mean()])
+        self.step = step
+
+    def report(self, times, balances: int, balance_every: int) -> dict:
+        """``times``: (step wall time, time in MPI calls) of every rank, s."""
+        s = self.sums
+        compute = [max(0.0, t - c) for t, c in times]
+        mean = sum(compute) / len(compute)
+        return {"balance_every": int(balance_every), "balances": int(balances),
+                "bodies_max_over_mean": float(s[0] / s[1]) if s[1] > 0 else 1.0,
+                "pairs_max_over_mean": float(s[2] / s[3]) if s[3] > 0 else 1.0,
+                "compute_time_max_over_mean": float(max(compute) / mean) if mean > 0 else 1.0,
+                "compute_time_s": [round(t, 3) for t in compute],
+                "comm_time_s": [round(c, 3) for _, c in times]}
+
+
 class MPIDomain:
     """Cartesian domain decomposition on an mpi4py communicator.
 
@@ -137,6 +170,7 @@ class MPIDomain:
         self.balances = 0
         self._rebuilds = 0
         self.comm_time_s = 0.0        # wall time inside MPI calls (communicating and waiting), s
+        self.load = LoadRecord()
         self.send_idx = [np.zeros(0, np.int64)] * self.size
         self.recv_counts = [0] * self.size
 
@@ -184,15 +218,12 @@ class MPIDomain:
     def before_rebuild(self, sim):
         self.halo = sim.ghost_layer()
         self._rebuilds += 1
+        counts = self._gather_load(sim)          # the work of the interval that ends here
         if self.balance_every > 0:
             due = (self._rebuilds - 1) % self.balance_every == 0
-            if not due:
-                # also whenever the bodies drifted out of balance (a settling fill, a compacting bed)
-                t0 = time.perf_counter()
-                counts = self.comm.allgather(int(sim.n_bodies))
-                self.comm_time_s += time.perf_counter() - t0
-                due = max(counts) > REBALANCE_ABOVE * (sum(counts) / len(counts))
-            if due:
+            bodies = [c[0] for c in counts]
+            # also whenever the bodies drifted out of balance (a settling fill, a compacting bed)
+            if due or max(bodies) > REBALANCE_ABOVE * (sum(bodies) / len(bodies)):
                 self.balance(sim)
         for a in range(3):
             if self.grid[a] > 1 and np.min(np.diff(self.cuts[a])) < self.halo * (1 - 1e-12):
@@ -358,3 +389,17 @@ class MPIDomain:
 
     def work_per_rank(self, sim) -> list:
         return self.comm.allgather(sim.n_bodies)
+
+    def _gather_load(self, sim) -> list:
+        """(owned bodies, listed pairs) of every rank, added to :attr:`load` (one allgather)."""
+        t0 = time.perf_counter()
+        counts = self.comm.allgather((int(sim.n_bodies), int(sim.verlet.n) if sim.verlet is not None else 0))
+        self.comm_time_s += time.perf_counter() - t0
+        self.load.add(sim.step_count, counts)
+        return counts
+
+    def load_report(self, sim) -> dict:
+        """The run's load balance so far (collective): see :meth:`LoadRecord.report`."""
+        self._gather_load(sim)
+        times = self.comm.allgather((float(sim.wall_time_s), float(self.comm_time_s)))
+        return self.load.report(times, self.balances, self.balance_every)

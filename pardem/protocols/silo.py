@@ -243,11 +243,15 @@ def _silo_stages(P: ProtocolRun, cfg: dict, silo: dict, out_dir: str) -> dict:
     R = 0.5 * silo["diameter"]
 
     def measure(_):
-        return {"time": sim.time, "step": sim.step_count, "bodies": int(sim.domain.sum(sim.n_bodies)),
+        work = sim.domain.work_per_rank(sim)
+        return {"time": sim.time, "step": sim.step_count, "wall_s": P.elapsed(),
+                "bodies": int(sim.domain.sum(sim.n_bodies)),
                 "discharged_bodies": discharged["count"], "discharged_mass_kg": discharged["mass"],
                 "kinetic_energy_J": kinetic_energy(sim), "lid_force_N": float(sim.wall_force[i_lid, 2]),
                 # mean vertical stress on the flat bottom and gate (Pa); 0 for a hopper
-                "bottom_stress_Pa": -float(sum(sim.wall_force[k, 2] for k in i_base)) / base_area}
+                "bottom_stress_Pa": -float(sum(sim.wall_force[k, 2] for k in i_base)) / base_area,
+                # owned bodies of the busiest rank over the mean (1 on one rank)
+                "bodies_max_over_mean": max(work) / (sum(work) / len(work)) if sum(work) else 1.0}
 
     P.measure = measure
     settle = SettleMonitor(silo["settle_ke_pe"], window=3, z_tolerance=0.1, datum=np.zeros(3))
@@ -297,6 +301,7 @@ def _silo_stages(P: ProtocolRun, cfg: dict, silo: dict, out_dir: str) -> dict:
 
     def open_gate(_):
         st["bottom_stress"] = measure(None)["bottom_stress_Pa"]    # the fill's stress on the base before opening
+        st["bodies_per_rank_at_open"] = [int(n) for n in sim.domain.work_per_rank(sim)]
         P.frames.append(("at opening", slice_frame(sim, d)))
         sim.set_wall_active("gate", False)
         discharged["t_open"] = sim.time
@@ -358,7 +363,8 @@ def _silo_stages(P: ProtocolRun, cfg: dict, silo: dict, out_dir: str) -> dict:
             "discharged_bodies": discharged["count"], "discharged_mass_kg": discharged["mass"],
             "bodies": silo["count"], "hopper_half_angle_deg": silo.get("hopper_half_angle_deg"),
             "wall_time_s": None, "ranks": sim.domain.size,
-            "bodies_per_rank_at_open": None, "stages": [r.__dict__ for r in results],
+            "bodies_per_rank_at_open": st.get("bodies_per_rank_at_open"),
+            "load_balance": sim.domain.load_report(sim), "stages": [r.__dict__ for r in results],
             "discharge_curve": {"time_s": times, "mass_kg": masses}}
 
 

@@ -97,8 +97,8 @@ class StageProgress:
         rate = steps_done / elapsed if elapsed > 0 else 0.0
         eta = elapsed * (1 - fraction) / fraction if 0 < fraction <= 1 else math.inf
         eta_s = f"{eta:,.0f} s" if math.isfinite(eta) else "?"
-        self.stream.write(f"[{stage}] t = {sim.time:.5g} s  {rate:,.0f} steps/s  {100 * fraction:5.1f} %  "
-                          f"ETA {eta_s}  {extra}\n")
+        self.stream.write(f"[{stage}] t = {sim.time:.5g} s  step {sim.step_count}  {rate:,.0f} steps/s  "
+                          f"{100 * fraction:5.1f} %  {elapsed:,.0f} s in  ETA {eta_s}  {extra}\n")
         self.stream.flush()
 
 
