@@ -99,7 +99,8 @@ class Scene:
         if comm is not None and comm.size > 1:
             from pardem.decomposition.domain import MPIDomain
             dec = cfg["decomposition"]
-            domain = MPIDomain(comm.mpi_comm, grid=dec.get("grid"), balance_every=dec["balance_every"])
+            domain = MPIDomain(comm.mpi_comm, grid=dec.get("grid"), balance_every=dec["balance_every"],
+                               balance_by=dec["balance_by"])
         self.sim = Simulation(d["lo"], d["hi"], d["periodic"], s["gravity"], s.get("skin"),
                               s["max_overlap_fraction"], s["seed"], domain=domain)
         sim = self.sim

@@ -163,6 +163,10 @@ def _check_config(workflow, config, overrides) -> dict:
         return {"uniaxial": uni}
     if workflow == "uniaxial":
         raise SubmitError(f"{config}: not a uniaxial preset (no [uniaxial] table); use the run workflow")
+    if "silo" in raw:
+        from pardem.protocols.silo import expand as expand_silo
+        _, silo = expand_silo(raw)
+        return {"silo": silo}
     cfgmod.validate(raw)
     return {}
 

@@ -131,14 +131,36 @@ def test_load_record_weights_by_steps():
     assert r["bodies_max_over_mean"] == pytest.approx((100 * 15 + 300 * 10) / (100 * 10 + 300 * 10))
     assert r["pairs_max_over_mean"] == pytest.approx((100 * 120 + 300 * 100) / (400 * 100))
     assert r["compute_time_s"] == [9.0, 6.0] and r["compute_time_max_over_mean"] == pytest.approx(9.0 / 7.5)
+    assert r["work_max_over_mean"] == pytest.approx((100 * 135 + 300 * 110) / (400 * 110))
     assert r["balances"] == 3 and r["comm_time_s"] == [1.0, 2.0]
 
 
-def _silo_column(balance_every):
+def test_body_pair_ends_counts_listed_pairs_per_body():
+    """Each body's listed pairs, matched by element gid (so still right after bodies are removed)."""
+    from pardem.decomposition.domain import body_pair_ends
+    sim = compaction_scene(200)
+    sim.run(steps=50)
+    v = sim.verlet
+    body_of_gid = dict(zip(sim.elem_gid[: sim.n_elem_owned].tolist(), sim.elem_body[: sim.n_elem_owned].tolist()))
+    expected = np.zeros(sim.n_bodies, np.int64)
+    for gi, gj in zip(v.key_i.tolist(), v.key_j.tolist()):
+        expected[body_of_gid[gi]] += 1
+        expected[body_of_gid[gj]] += 1
+    assert v.n >= 20 and expected.max() >= 2 and np.array_equal(body_pair_ends(sim), expected)
+    removed = np.zeros(sim.n_bodies, bool)
+    removed[::3] = True
+    keep_gid = set(sim.body_gid[~removed].tolist())
+    kept_expected = expected[~removed]
+    sim.remove_bodies(removed)
+    assert sorted(keep_gid) == sorted(sim.body_gid[: sim.n_bodies].tolist())
+    assert np.array_equal(body_pair_ends(sim), kept_expected)
+
+
+def _silo_column(balance_every, balance_by="work"):
     from mpi4py import MPI
     from pardem.decomposition.domain import MPIDomain
     sim = Simulation([0, 0, 0], [0.01, 0.01, 0.09], gravity=(0, 0, -9.81),
-                     domain=MPIDomain(MPI.COMM_WORLD, balance_every=balance_every))
+                     domain=MPIDomain(MPI.COMM_WORLD, balance_every=balance_every, balance_by=balance_by))
     sim.add_material("p", 2500.0)
     sim.add_material("w", 7800.0)
     sim.set_contact("p", "p", eepa_row(1000.0, 3500.0, 0.0, 0.0, mu=0.3))
@@ -156,7 +178,7 @@ def _silo_column(balance_every):
 def test_load_balance_silo_column():
     """Bodies only in the lower third of a tall column: balancing ends with max/mean <= 1.15; without
     it the lowest rank holds 3/4 of the bodies (the run's load report says so)."""
-    sim = _silo_column(balance_every=1)
+    sim = _silo_column(balance_every=1, balance_by="bodies")
     work = sim.domain.work_per_rank(sim)
     assert sim.domain.grid == (1, 1, 4)
     assert max(work) / np.mean(work) <= 1.15, work
@@ -166,6 +188,9 @@ def test_load_balance_silo_column():
     off = unbalanced.domain.load_report(unbalanced)
     assert off["balances"] == 0 and 2.5 <= off["bodies_max_over_mean"] <= 4.0, off
     assert off["pairs_max_over_mean"] > 2.0 * balanced["pairs_max_over_mean"], (off, balanced)
+    by_work = _silo_column(balance_every=1, balance_by="work")
+    weighted = by_work.domain.load_report(by_work)
+    assert weighted["balance_by"] == "work" and weighted["work_max_over_mean"] <= 1.15, weighted
 
 
 @pytest.mark.mpi(n=3)

@@ -118,24 +118,40 @@ def balanced_cuts(counts, edges, parts: int, min_width: float):
 REBALANCE_ABOVE = 1.1      # max/mean owned bodies that triggers a rebalance at a rebuild
 
 
+def body_pair_ends(sim) -> np.ndarray:
+    """Listed pairs each owned body takes part in (int64, one entry per owned body; 0 before the
+    first build). Pairs are matched by element gid, so the count is right after the bodies were
+    reordered, removed or received since the list was built; a pair counts once for each of its
+    two bodies, a pair with a ghost once on each rank."""
+    n = sim.n_bodies
+    v = sim.verlet
+    if v is None or v.n == 0 or n == 0:
+        return np.zeros(n, np.int64)
+    ends, per_gid = np.unique(np.concatenate([v.key_i, v.key_j]), return_counts=True)
+    gid = sim.elem_gid[: sim.n_elem_owned]
+    at = np.minimum(np.searchsorted(ends, gid), ends.size - 1)
+    elem_ends = np.where(ends[at] == gid, per_gid[at], 0)
+    return np.bincount(sim.elem_body[: sim.n_elem_owned], weights=elem_ends, minlength=n).astype(np.int64)
+
+
 class LoadRecord:
     """Step-weighted load balance of a run: at every rebuild the owned bodies and listed pairs of
     each rank (they stay fixed between rebuilds) are weighted by the steps since the previous one.
 
     ``max/mean`` of a quantity over the run is Σ steps·max over ranks / Σ steps·mean: the slowdown
-    against a perfect balance if the work were proportional to it. The measured counterpart is
+    against a perfect balance if the work were proportional to it ("work": bodies + pairs). The measured counterpart is
     the compute time (step wall time less time inside MPI calls) of the slowest rank over the mean.
     """
 
     def __init__(self):
-        self.sums = np.zeros(4)      # Σ steps·max bodies, Σ steps·mean bodies, same for pairs
+        self.sums = np.zeros(6)      # Σ steps·max and Σ steps·mean of bodies, pairs, bodies + pairs
         self.step = None             # step of the last sample
 
     def add(self, step: int, counts) -> None:
         if self.step is not None and step > self.step:
             c = np.asarray(counts, dtype=float)
-            w = step - self.step
-            self.sums += w * np.array([c[:, 0].max(), c[:, 0].mean(), c[:, 1].max(), c[:, 1].mean()])
+            c = np.column_stack([c, c.sum(axis=1)])
+            self.sums += (step - self.step) * np.column_stack([c.max(axis=0), c.mean(axis=0)]).ravel()
         self.step = step
 
     def report(self, times, balances: int, balance_every: int) -> dict:
@@ -146,6 +162,7 @@ class LoadRecord:
         return {"balance_every": int(balance_every), "balances": int(balances),
                 "bodies_max_over_mean": float(s[0] / s[1]) if s[1] > 0 else 1.0,
                 "pairs_max_over_mean": float(s[2] / s[3]) if s[3] > 0 else 1.0,
+                "work_max_over_mean": float(s[4] / s[5]) if s[5] > 0 else 1.0,
                 "compute_time_max_over_mean": float(max(compute) / mean) if mean > 0 else 1.0,
                 "compute_time_s": [round(t, 3) for t in compute],
                 "comm_time_s": [round(c, 3) for _, c in times]}
@@ -156,16 +173,21 @@ class MPIDomain:
 
     ``grid``: processor grid (3 ints) or None to choose it from the box shape;
     ``balance_every``: rebalance the cut planes every N neighbour rebuilds, at any rebuild where
-    the owned body counts exceed ``REBALANCE_ABOVE`` × their mean, and when the domain is
-    configured (new scene, restored checkpoint); 0 = off.
+    the busiest rank's load exceeds ``REBALANCE_ABOVE`` × the mean, and when the domain is
+    configured (new scene, restored checkpoint); 0 = off. ``balance_by``: the load the cuts
+    equalise, ``"work"`` (owned bodies + listed pairs: each body weighs 1 plus half of its
+    listed pairs; a dense bed under a dilute rainfall costs more per body) or ``"bodies"``.
     """
 
-    def __init__(self, comm=None, grid=None, balance_every=10):
+    def __init__(self, comm=None, grid=None, balance_every=10, balance_by="work"):
         self.comm = comm if comm is not None else MPI.COMM_WORLD
         self.rank = self.comm.Get_rank()
         self.size = self.comm.Get_size()
         self.requested_grid = None if grid is None else tuple(int(g) for g in grid)
         self.balance_every = int(balance_every)
+        if balance_by not in ("work", "bodies"):
+            raise ValueError(f"balance_by must be 'work' or 'bodies', got {balance_by!r}")
+        self.balance_by = balance_by
         self.migrations = 0
         self.balances = 0
         self._rebuilds = 0
@@ -221,9 +243,9 @@ class MPIDomain:
         counts = self._gather_load(sim)          # the work of the interval that ends here
         if self.balance_every > 0:
             due = (self._rebuilds - 1) % self.balance_every == 0
-            bodies = [c[0] for c in counts]
-            # also whenever the bodies drifted out of balance (a settling fill, a compacting bed)
-            if due or max(bodies) > REBALANCE_ABOVE * (sum(bodies) / len(bodies)):
+            load = [b + p if self.balance_by == "work" else b for b, p in counts]
+            # also whenever the load drifted out of balance (a settling fill, a compacting bed)
+            if due or max(load) > REBALANCE_ABOVE * (sum(load) / len(load)):
                 self.balance(sim)
         for a in range(3):
             if self.grid[a] > 1 and np.min(np.diff(self.cuts[a])) < self.halo * (1 - 1e-12):
@@ -232,18 +254,22 @@ class MPIDomain:
                                  f"(at most {max_ranks(self.box_hi - self.box_lo, self.halo, self.size)})")
 
     def balance(self, sim):
-        """Move the cut planes of every split axis to equal body counts (shift method)."""
+        """Move the cut planes of every split axis to equal loads (shift method): body counts, or
+        with ``balance_by = "work"`` each body weighted by 2 + its listed pair ends (integers, so
+        every rank computes the same planes)."""
         n = sim.n_bodies
+        weight = body_pair_ends(sim) + 2 if self.balance_by == "work" else None
         for a in range(3):
             parts = self.grid[a]
             if parts == 1:
                 continue
             bins = max(256, 256 * parts)
             edges = np.linspace(self.box_lo[a], self.box_hi[a], bins + 1)
-            local = np.histogram(np.clip(sim.body_pos[:n, a], self.box_lo[a], self.box_hi[a]), bins=edges)[0]
+            local = np.histogram(np.clip(sim.body_pos[:n, a], self.box_lo[a], self.box_hi[a]), bins=edges,
+                                 weights=weight)[0].astype(np.int64)      # integer weights: exact
             counts = np.empty_like(local)
             t0 = time.perf_counter()
-            self.comm.Allreduce(local.astype(np.int64), counts, op=MPI.SUM)
+            self.comm.Allreduce(local, counts, op=MPI.SUM)
             self.comm_time_s += time.perf_counter() - t0
             self.cuts[a] = balanced_cuts(counts, edges, parts, self.halo)
         self.balances += 1
@@ -402,4 +428,4 @@ class MPIDomain:
         """The run's load balance so far (collective): see :meth:`LoadRecord.report`."""
         self._gather_load(sim)
         times = self.comm.allgather((float(sim.wall_time_s), float(self.comm_time_s)))
-        return self.load.report(times, self.balances, self.balance_every)
+        return {"balance_by": self.balance_by, **self.load.report(times, self.balances, self.balance_every)}
