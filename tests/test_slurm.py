@@ -31,6 +31,7 @@ from slurm_fixture import LocalSlurm, ensure_installed
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ROOT / "tests" / "data" / "uniaxial_tiny.toml"
 COMPACTION = ROOT / "tests" / "data" / "compaction_small.toml"
+LARGE_SILO = ROOT / "experiments" / "silo" / "large_cluster.toml"
 PARDEM = [sys.executable, "-m", "pardem.cli"]
 # the requeue run: ~60 s of work on one core, against a 1-minute limit with USR1 20 s before it
 # (slurmctld checks every 30 s, so the signal comes 10-40 s after the start)
@@ -108,6 +109,7 @@ def test_dry_run_prints_filled_scripts(tmp_path):
                     modules=["openmpi/4.1", "hdf5/1.14-mpi"], extra_sbatch=["--mem=0", "#SBATCH --exclusive"])
     for args, labels in [(["uniaxial", str(TINY)], ["fill", "levels", "collect"]),
                          (["run", str(COMPACTION), "--set", "run.steps=10"], ["run"]),
+                         (["run", str(LARGE_SILO)], ["run"]),           # a silo preset: the cluster example
                          (["scaling", str(COMPACTION), "--sweep", "insert.0.count=100,200",
                            "--sweep", "decomposition.balance_every=0,5", "--sweep", "ranks=32,128"],
                           ["array", "collect"])]:
