@@ -5,6 +5,9 @@
         [--flow-function experiments/silo/results/limestone_flow_function.csv] [--ff-levels 2]
     python experiments/silo/arching_bisection.py --at 11.25 [12.5 ...] --out DIR   # only these orifices, in order
 
+Each run's ``--set`` overrides are kept beside it (``DIR/D*.set.json``) and listed in the table
+(``settings``: ``preset`` when there were none, ``?`` for runs made before this was kept).
+
 With ``--at``, the given orifices are run one after the other (finished ones are read), no bisection
 follows, and the bracket is taken over every finished run in ``--out`` (largest D0/d that arched,
 smallest that flowed). Each row also records the time of the first body out and the stop reason of
@@ -72,6 +75,8 @@ def run(preset, out_root, d, ratio, overrides):
             rc = subprocess.call(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT)
         if rc != 0:
             sys.exit(f"arching_bisection: run D0/d = {ratio:g} failed (exit {rc}); see {out}.log")
+        with open(out + ".set.json", "w") as fh:        # the run's --set overrides, for the table
+            json.dump(overrides, fh)
         print(f"  D0/d = {ratio:g}: {time.perf_counter() - t0:.0f} s wall", flush=True)
     return read_run(out, d, ratio)
 
@@ -84,12 +89,14 @@ def read_run(out, d, ratio):
     first = float(t[np.argmax(m > 0)]) if np.any(m > 0) else float("nan")
     dis = [x for x in s["stages"] if x["name"] == "discharge"]
     ratio = round(float(s.get("orifice_over_d", ratio)), 4)     # the run's own D0/d (directory names round it)
+    sets = out.rstrip("/") + ".set.json"                        # written by run(); absent for older runs
+    settings = " ".join(json.load(open(sets))) if os.path.exists(sets) else "?"
     return {"D0_over_d": ratio, "D0_m": ratio * d, "arched": s["arched"], "discharged_bodies": s["discharged_bodies"],
             "first_out_s": first, "discharge_reason": dis[0]["reason"] if dis else "none",
             "discharge_sim_time_s": dis[0]["sim_time"] if dis else 0.0,
             "bodies": s["bodies"], "flow_rate_kg_s": s["flow_rate_kg_s"], "bulk_density_kg_m3": s["bulk_density_kg_m3"],
             "bottom_stress_at_open_Pa": s.get("bottom_stress_at_open_Pa", float("nan")),
-            "wall_time_s": s["wall_time_s"], "curve": s["discharge_curve"]}
+            "wall_time_s": s["wall_time_s"], "settings": settings or "preset", "curve": s["discharge_curve"]}
 
 
 def flow_function_line(path, levels=0):
@@ -163,11 +170,11 @@ def main(argv=None):
                 rows.append(r)
                 lo, hi = (mid, hi) if r["arched"] else (lo, mid)
     print(f"{'D0/d':>7} {'D0 mm':>7} {'arched':>6} {'out':>6} {'first s':>7} {'stop':>9} {'rho_b':>7} "
-          f"{'sigma_base Pa':>13} {'wall s':>7}")
+          f"{'sigma_base Pa':>13} {'wall s':>7}  settings")
     for r in sorted(rows, key=lambda r: r["D0_over_d"]):
         print(f"{r['D0_over_d']:7.3f} {r['D0_m'] * 1e3:7.1f} {str(r['arched']):>6} {r['discharged_bodies']:6d} "
               f"{r['first_out_s']:7.3f} {r['discharge_reason']:>9} "
-              f"{r['bulk_density_kg_m3']:7.0f} {r['bottom_stress_at_open_Pa']:13.0f} {r['wall_time_s']:7.0f}")
+              f"{r['bulk_density_kg_m3']:7.0f} {r['bottom_stress_at_open_Pa']:13.0f} {r['wall_time_s']:7.0f}  {r['settings']}")
     result = {"particle_diameter_m": d, "bracket_D0_over_d": [lo, hi], "bracket_D0_m": [lo * d, hi * d],
               "runs": rows}
     if os.path.exists(a.flow_function):
@@ -209,7 +216,8 @@ def _plot(rows, curves, result, path):
         state = "arched" if r["arched"] else "flows"
         if r.get("discharge_reason") == "unstable":
             state = f"unstable at {r['discharge_sim_time_s']:.2f} s" + ("" if r["discharged_bodies"] else ", none out")
-        ax.plot(c["time_s"], c["mass_kg"], "-" if not r["arched"] else "--", label=f"D0/d = {r['D0_over_d']:g}: {state}")
+        ax.plot(c["time_s"], c["mass_kg"], "-" if not r["arched"] else "--", label=f"D0/d = {r['D0_over_d']:g}: {state}"
+                + ("" if r["settings"] == "preset" else f" ({r['settings'].replace('silo.', '')})"))
     ax.set_xlabel("time since opening (s)")
     ax.set_ylabel("discharged mass (kg)")
     lo, hi = result["bracket_D0_over_d"]
