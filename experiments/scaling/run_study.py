@@ -16,6 +16,11 @@ and writes, under ``<out>/<case>/``:
   relative difference of the unconfined stress from the reference's at 2, 5 and 10 % strain
   (empty where a run's stage ended before);
 * ``cost_by_size.csv``: wall time (s, mean and range over the rules) and particle count per size;
+* ``seeds.csv``: per size and base rule (``p2`` and its repeats ``p2_seed63``, ...; ``reference`` and
+  ``reference_seed64``, ...), over all its insertion seeds: count, mean and sample standard deviation of
+  σ_u (kPa), and the relative error of the mean against the reference mean with its standard error
+  (from both standard errors of the means); with ``--old-csv`` a second row per group also takes the
+  σ_u of an older ``study.csv`` for the seeds this study did not rerun (column ``source``);
 * ``speed_accuracy.png``: wall time (x) against |σ_u error| (y), one point per size and rule;
 * ``cost_vs_size.png``: wall time and particle count against particle radius;
 * ``comparison.png``: confined σ–ε, porosity–σ, coordination number–σ and unconfined σ–ε of
@@ -23,7 +28,8 @@ and writes, under ``<out>/<case>/``:
 
     python experiments/scaling/run_study.py --case constant_adhesion [--sizes 2,2.5,3,3.75]
            [--rules unscaled,stiffness_only,p1,p2,p3] [--extra-runs 3:p2,5:p2,3.75:p2:63] [--reduced] [--ref-seeds 63,64]
-           [--set KEY=VALUE ...] [--reuse] [--out runs/scaling] [--slurm-list FILE | --from-array BASE/ID]
+           [--set KEY=VALUE ...] [--reuse] [--old-csv OLD/study.csv] [--out runs/scaling]
+           [--slurm-list FILE | --from-array BASE/ID]
 
 ``--reduced`` uses a 50 x 50 mm box (the full box's short side, so that every size up to 5 mm
 keeps five particle diameters across it) with 1333 reference spheres: a sample about 36 mm high
@@ -191,6 +197,90 @@ def cost_by_size(results):
              "wall_time_max_s": float(max(r["wall_time_s"] for r in by_size[s]))} for s in sorted(by_size)]
 
 
+def preset_seed():
+    """The insertion seed of the preset (``simulation.seed`` of reference.toml): the seed of runs without ``_seed``."""
+    try:
+        import tomllib
+    except ImportError:                          # Python < 3.11
+        import tomli as tomllib
+    with open(PRESET, "rb") as fh:
+        return int(tomllib.load(fh)["simulation"]["seed"])
+
+
+def seed_of(rule, default):
+    """The insertion seed named by a rule (``p2_seed63`` -> 63; ``p2`` -> the preset seed)."""
+    return int(rule.split("_seed")[1]) if "_seed" in rule else default
+
+
+def read_old_csv(path):
+    """Runs (radius, rule, σ_u) of an older ``study.csv``, marked with their source."""
+    with open(path) as fh:
+        return [{"radius_mm": float(r["radius_mm"]), "rule": r["rule"], "sigma_u_kPa": float(r["sigma_u_kPa"]),
+                 "source": f"old:{path}"} for r in csv.DictReader(fh)]
+
+
+def _stats(values):
+    v = np.asarray(values, dtype=float)
+    n = v.size
+    sd = float(np.std(v, ddof=1)) if n > 1 else float("nan")
+    return n, float(np.mean(v)), sd, sd / np.sqrt(n) if n > 1 else float("nan")
+
+
+def seed_aggregate(results, old=(), seed=None):
+    """σ_u over the insertion seeds of each (size, base rule): rows of ``seeds.csv``.
+
+    ``results`` are this study's rows (source "new"); ``old`` rows (``read_old_csv``) count only for
+    a (size, rule) this study did not run, only in groups this study has runs of, and only in the rows
+    with source "new+old". The error of a mean m against the reference mean m_ref is m/m_ref - 1,
+    its standard error (m/m_ref) * sqrt((se/m)² + (se_ref/m_ref)²) from the standard errors of both
+    means (nan where either group has a single run: no sample standard deviation)."""
+    seed = preset_seed() if seed is None else seed
+    new = [dict(r, source="new") for r in results]
+    have = {(r["radius_mm"], r["rule"]) for r in new}
+    pools = {"new": new}
+    if old:
+        groups_new = {(r["radius_mm"], r["rule"].split("_seed")[0]) for r in new}
+        pools["new+old"] = new + [r for r in old if (r["radius_mm"], r["rule"]) not in have
+                                  and (r["radius_mm"], r["rule"].split("_seed")[0]) in groups_new]
+    rows = []
+    for source, runs in pools.items():
+        groups = {}
+        for r in runs:
+            groups.setdefault((r["radius_mm"], r["rule"].split("_seed")[0]), []).append(r)
+        ref = groups.get((REFERENCE_MM, "reference"))
+        n_ref, m_ref, _, se_ref = _stats([r["sigma_u_kPa"] for r in ref]) if ref else (0, float("nan"), 0, 0)
+        for (size, rule), grp in sorted(groups.items(), key=lambda kv: (kv[0][0], kv[0][1] != "reference", kv[0][1])):
+            grp = sorted(grp, key=lambda r: seed_of(r["rule"], seed))
+            n, m, sd, se = _stats([r["sigma_u_kPa"] for r in grp])
+            is_ref = (size, rule) == (REFERENCE_MM, "reference")
+            err = m / m_ref - 1 if m_ref > 0 and not is_ref else float("nan")
+            # a single run (or a single reference run) has no standard error: none for the error either
+            err_se = (m / m_ref) * float(np.sqrt((se / m) ** 2 + (se_ref / m_ref) ** 2)) \
+                if m_ref > 0 and m > 0 and not is_ref else float("nan")
+            rows.append({"radius_mm": size, "rule": rule, "source": source, "n": n,
+                         "seeds": " ".join(str(seed_of(r["rule"], seed)) + ("*" if r["source"] != "new" else "")
+                                           for r in grp),
+                         "sigma_u_mean_kPa": m, "sigma_u_sd_kPa": sd, "sigma_u_sem_kPa": se,
+                         "error_of_mean": err, "error_of_mean_se": err_se, "reference_n": n_ref})
+    return rows
+
+
+def write_seeds(rows, base):
+    """``seeds.csv`` (seeds with * come from the older CSV) and a printout."""
+    with open(os.path.join(base, "seeds.csv"), "w") as fh:
+        fh.write("radius_mm,rule,source,n,seeds,sigma_u_mean_kPa,sigma_u_sd_kPa,sigma_u_sem_kPa,"
+                 "error_of_mean,error_of_mean_se,reference_n\n")
+        for r in rows:
+            fh.write(f"{r['radius_mm']},{r['rule']},{r['source']},{r['n']},{r['seeds']},{r['sigma_u_mean_kPa']:.4g},"
+                     f"{r['sigma_u_sd_kPa']:.4g},{r['sigma_u_sem_kPa']:.4g},{r['error_of_mean']:.4f},"
+                     f"{r['error_of_mean_se']:.4f},{r['reference_n']}\n")
+    print("sigma_u over seeds (error of the mean against the reference mean, +- one standard error):")
+    for r in rows:
+        print(f"R = {r['radius_mm']:4.2f} mm {r['rule']:14s} {r['source']:7s} n = {r['n']:2d} "
+              f"mean {r['sigma_u_mean_kPa']:7.3f} sd {r['sigma_u_sd_kPa']:6.3f} kPa  "
+              f"error {100 * r['error_of_mean']:+6.1f} +- {100 * r['error_of_mean_se']:4.1f} %  seeds {r['seeds']}")
+
+
 def charts(results, out):
     import matplotlib
     matplotlib.use("Agg")
@@ -295,6 +385,9 @@ def main(argv=None):
                     "experiments/scaling/reference.toml --list FILE`) and stop")
     ap.add_argument("--from-array", metavar="BASE/ARRAY_ID", help="compare the finished tasks BASE/ARRAY_ID_<k> of "
                     "such an array (same options as for --slurm-list) instead of running")
+    ap.add_argument("--old-csv", action="append", default=[], metavar="CSV",
+                    help="an older study.csv whose σ_u also enter seeds.csv (rows marked new+old) for the size x rule "
+                    "runs this study did not rerun")
     ap.add_argument("--out", default=str(ROOT / "runs" / "scaling"))
     args = ap.parse_args(argv)
     sizes = [float(x) for x in args.sizes.split(",")]
@@ -330,6 +423,7 @@ def main(argv=None):
     compare(results)
     os.makedirs(base, exist_ok=True)
     write_tables(results, base)
+    write_seeds(seed_aggregate(results, [r for p in args.old_csv for r in read_old_csv(p)]), base)
     charts(results, base)
 
 
