@@ -82,6 +82,17 @@ def _restore_rows(hist: np.ndarray, saved):
     hist[idx] = rows
 
 
+
+def element_order(n_elem: np.ndarray, order: np.ndarray) -> np.ndarray:
+    """Element permutation that goes with the body permutation ``order``: bodies store their
+    ``n_elem`` member spheres contiguously, so body k of the new order takes the old elements
+    ``start[order[k]] ... start[order[k]] + n_elem[order[k]] - 1`` (vectorised, no loop per body)."""
+    n_elem = np.asarray(n_elem, dtype=np.int64)
+    starts = np.concatenate([[0], np.cumsum(n_elem)[:-1]]).astype(np.int64)
+    counts = n_elem[order]
+    new_starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
+    return np.repeat(starts[order] - new_starts, counts) + np.arange(int(counts.sum()), dtype=np.int64)
+
 class Simulation:
     """A DEM scene on one rank.
 
@@ -321,9 +332,7 @@ class Simulation:
         order = np.argsort(self.body_gid, kind="stable")
         if (order == np.arange(self.n_bodies)).all():
             return
-        starts = np.concatenate([[0], np.cumsum(self.body_n_elem)[:-1]])
-        eorder = np.concatenate([np.arange(starts[b], starts[b] + self.body_n_elem[b]) for b in order]) \
-            if self.n_bodies else np.zeros(0, np.int64)
+        eorder = element_order(self.body_n_elem, order)
         for f in BODY_FIELDS:
             setattr(self, "body_" + f, getattr(self, "body_" + f)[order])
         for f in ELEM_FIELDS:
@@ -817,10 +826,7 @@ class Simulation:
             self._ke_ref = float(scalars["ke_ref"])
         # replace the body store by the checkpoint's rows, in global-id order
         order = np.argsort(cat["body_gid"], kind="stable")
-        counts = cat["body_n_elem"]
-        starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-        eorder = np.concatenate([np.arange(starts[b], starts[b] + counts[b]) for b in order]) if len(order) \
-            else np.zeros(0, np.int64)
+        eorder = element_order(cat["body_n_elem"], order)
         for f in BODY_FIELDS:
             setattr(self, "body_" + f, np.ascontiguousarray(cat["body_" + f][order]))
         for f in ELEM_FIELDS:

@@ -204,3 +204,16 @@ def test_too_many_ranks_and_bad_grid_are_refused():
     bad = compaction_scene(20, domain=MPIDomain(comm, grid=(2, 2, 1)))
     with pytest.raises(SceneError, match=r"grid: \[2, 2, 1\] makes 4 subdomains but 3 ranks"):
         bad.setup()
+
+
+def test_element_order_follows_the_body_order():
+    """The vectorised element permutation equals the per-body concatenation (mixed clump sizes)."""
+    from pardem.engine import element_order
+    rng = np.random.default_rng(1)
+    for n in (0, 1, 7, 500):
+        n_elem = rng.integers(1, 4, n)
+        order = rng.permutation(n)
+        starts = np.concatenate([[0], np.cumsum(n_elem)[:-1]])
+        expected = np.concatenate([np.arange(starts[b], starts[b] + n_elem[b]) for b in order]) if n \
+            else np.zeros(0, np.int64)
+        assert np.array_equal(element_order(n_elem, order), expected)

@@ -57,6 +57,21 @@ def test_tiny_silo_discharges(tmp_path):
     assert len(last["id"]) < len(first["id"])                               # discharged bodies are gone
 
 
+def test_surcharge_consolidates_then_releases(tmp_path):
+    """A top surcharge pushes the settled fill to the set stress, then the lid is taken away and the bed
+    settles again before the gate opens (``surcharge_release``, default on)."""
+    out = tmp_path / "surcharge"
+    s = _run_tiny(out, "silo.surcharge_kPa=0.5", "silo.surcharge_speed=0.05", "silo.discharge_time=0.05")
+    names = [st["name"] for st in s["stages"]]
+    assert names == ["fill", "surcharge", "release", "discharge"], names
+    assert s["stages"][1]["reason"] == "condition"                 # the lid reached its force
+    assert s["lid_stress_at_release_Pa"] == pytest.approx(500.0, rel=0.3)     # the bed pushes the lid up (+z)
+    import csv
+    rows = list(csv.DictReader(open(out / "series.csv")))
+    assert all(float(r["lid_force_N"]) == 0.0 for r in rows if r["stage"] in ("release", "discharge"))
+    assert s["bottom_stress_at_open_Pa"] > 0
+
+
 def test_jammed_orifice_is_an_arch(tmp_path):
     """D0/d = 2: spheres jam over the orifice; the stop is an arch, with bodies over the orifice."""
     s = _run_tiny(tmp_path / "jam", "silo.orifice_diameter=0.004")

@@ -42,7 +42,8 @@ from pardem.walls.walls import MoveUntilForce
 SILO = {
     "species": ("str", None), "count": ("int", None), "diameter": ("num", None), "fill_height": ("num", None),
     "orifice_diameter": ("num", None), "hopper_half_angle_deg": ("num", None), "wall_material": ("str", None),
-    "surcharge_kPa": ("num", 0.0), "surcharge_speed": ("num", 0.01), "settle_ke_pe": ("num", 1e-4),
+    "surcharge_kPa": ("num", 0.0), "surcharge_speed": ("num", 0.01), "surcharge_release": ("bool", True),
+    "settle_ke_pe": ("num", 1e-4),
     "settle_max_time": ("num", 1.0), "discharge_time": ("num", 2.0), "arch_time": ("num", 0.2),
     "measure_interval": ("int", 500), "beverloo_C": ("num", 0.58), "beverloo_k": ("num", 1.5),
 }
@@ -248,12 +249,15 @@ def _silo_stages(P: ProtocolRun, cfg: dict, silo: dict, out_dir: str) -> dict:
                 "bodies": int(sim.domain.sum(sim.n_bodies)),
                 "discharged_bodies": discharged["count"], "discharged_mass_kg": discharged["mass"],
                 "kinetic_energy_J": kinetic_energy(sim), "lid_force_N": float(sim.wall_force[i_lid, 2]),
-                # mean vertical stress on the flat bottom and gate (Pa); 0 for a hopper
-                "bottom_stress_Pa": -float(sum(sim.wall_force[k, 2] for k in i_base)) / base_area,
+                # mean vertical stress on the flat bottom and gate (Pa); nan for a hopper (its walls carry the bed)
+                "bottom_stress_Pa": -float(sum(sim.wall_force[k, 2] for k in i_base)) / base_area
+                if silo["hopper_height"] == 0.0 else math.nan,
                 # owned bodies of the busiest rank over the mean (1 on one rank)
                 "bodies_max_over_mean": max(work) / (sum(work) / len(work)) if sum(work) else 1.0}
 
     P.measure = measure
+    # progress lines: bodies left and the load of the busiest rank (bodies over the mean)
+    P.describe = lambda m: f"bodies {m['bodies']}, busiest rank {m['bodies_max_over_mean']:.2f} x mean"
     settle = SettleMonitor(silo["settle_ke_pe"], window=3, z_tolerance=0.1, datum=np.zeros(3))
     settle.history = st.setdefault("settle_history", [])      # shared: appended to in place
 
@@ -280,6 +284,18 @@ def _silo_stages(P: ProtocolRun, cfg: dict, silo: dict, out_dir: str) -> dict:
 
         results.append(P.run(Stage("surcharge", lambda _: sim.walls[i_lid].motion.done, silo["settle_max_time"],
                                    enter=surcharge, record_interval=silo["measure_interval"])))
+        if silo["surcharge_release"] and results[-1].reason != "unstable":
+            # consolidated, then unloaded: the lid is taken away and the bed settles under its own weight
+            # before the gate opens (the powder over the orifice then carries only the stress history)
+            relax = SettleMonitor(silo["settle_ke_pe"], window=3, z_tolerance=0.1, datum=np.zeros(3))
+            relax.history = st.setdefault("release_history", [])
+
+            def release(_):
+                st["lid_stress_at_release_Pa"] = float(sim.wall_force[i_lid, 2]) / (math.pi * R**2)
+                sim.set_wall_active("lid", False)
+
+            results.append(P.run(Stage("release", lambda _: relax.update(sim), silo["settle_max_time"],
+                                       enter=release, record_interval=silo["measure_interval"])))
 
     snap_every = cfg["output"].get("snapshot_interval", 0)
     snaps = {"writer": None, "last": None}
@@ -345,7 +361,7 @@ def _silo_stages(P: ProtocolRun, cfg: dict, silo: dict, out_dir: str) -> dict:
                                    progress=lambda _: discharged["count"] / max(1, silo["count"]),
                                    check_interval=200, record_interval=silo["measure_interval"]),
                              describe=lambda m: f"discharged {m['discharged_bodies']} bodies, "
-                                                f"{m['discharged_mass_kg']:.4g} kg"))
+                                                f"{m['discharged_mass_kg']:.4g} kg, " + P.describe(m)))
         P.frames.append((f"{sim.time - discharged.get('t_open', sim.time):.3g} s after opening", slice_frame(sim, d)))
     if snaps["writer"] is not None:
         snaps["writer"].close()
@@ -356,6 +372,7 @@ def _silo_stages(P: ProtocolRun, cfg: dict, silo: dict, out_dir: str) -> dict:
             "relative_difference": (W - predicted) / predicted if predicted > 0 else float("nan"),
             "bulk_density_kg_m3": rho_bulk, "bulk_density_to_bed_top_kg_m3": st.get("rho_top", math.nan),
             "bottom_stress_at_open_Pa": st.get("bottom_stress", math.nan),
+            "lid_stress_at_release_Pa": st.get("lid_stress_at_release_Pa"),
             "solid_density_kg_m3": density,
             "orifice_over_d": silo["orifice_diameter"] / d, "arched": bool(discharged.get("arched", False)),
             "flow_stopped": bool(discharged.get("flow_stopped", False)),
@@ -399,9 +416,10 @@ def plot_slices(out_dir, frames, silo):
         col.set_array(f["speed"])
         col.set_clim(0.0, vmax)
         ax.add_collection(col)
+        hh = silo.get("hopper_height", 0.0)      # 0: flat bottom; else the cone from the orifice rim up to R
         for sgn in (-1, 1):
-            ax.plot([sgn * R * 1e3] * 2, [0, top * 1e3], "k-", lw=1.5)
-            ax.plot([sgn * r0 * 1e3, sgn * R * 1e3], [0, 0], "k-", lw=2.5)
+            ax.plot([sgn * R * 1e3] * 2, [hh * 1e3, top * 1e3], "k-", lw=1.5)
+            ax.plot([sgn * r0 * 1e3, sgn * R * 1e3], [0, hh * 1e3], "k-", lw=2.5)
         ax.set_xlim(-1.05 * R * 1e3, 1.05 * R * 1e3)
         ax.set_ylim(-3 * d * 1e3, top * 1e3)
         ax.set_aspect("equal")
