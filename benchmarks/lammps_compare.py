@@ -58,6 +58,7 @@ for p in (ROOT, HERE):
         sys.path.insert(0, p)
 
 import bench_throughput as bt  # noqa: E402
+from pardem.insertion import morton_order  # noqa: E402,F401  (bench_strong_scaling imports it from here)
 
 CACHE = os.path.join(HERE, ".cache", "lammps")
 RESULTS = os.path.join(HERE, "results")
@@ -111,17 +112,6 @@ def read_data_bed(path):
         out["vel"] = np.zeros((n, 3))
         out["omega"] = np.zeros((n, 3))
     return out
-
-
-def morton_order(pos, lo, hi, bits=10):
-    """Permutation ordering points along a Morton (z-order) curve of the box."""
-    ext = np.maximum(hi - lo, 1e-300)
-    q = np.clip(((pos - lo) / ext * (1 << bits)).astype(np.int64), 0, (1 << bits) - 1)
-    code = np.zeros(pos.shape[0], np.int64)
-    for b in range(bits):
-        for ax in range(3):
-            code |= ((q[:, ax] >> b) & 1) << (3 * b + ax)
-    return np.argsort(code, kind="stable")
 
 
 # ------------------------------------------------------------------ pardem side

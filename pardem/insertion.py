@@ -443,6 +443,23 @@ def insert_random(rng: np.random.Generator, region, template: ClumpTemplate, cou
     return com, quat
 
 
+def morton_order(pos, lo, hi, bits=10) -> np.ndarray:
+    """Permutation ordering points along a Morton (z-order) curve of the box ``lo``..``hi`` (m).
+
+    Inserted bodies get their global ids in this order, so bodies near each other in space sit near
+    each other in the arrays (sorted by global id): the pair loop then reads memory in a near-
+    sequential way instead of at random (ARCHITECTURE.md, "Data layout")."""
+    pos = np.asarray(pos, dtype=float).reshape(-1, 3)
+    lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
+    ext = np.maximum(hi - lo, 1e-300)
+    q = np.clip(((pos - lo) / ext * (1 << bits)).astype(np.int64), 0, (1 << bits) - 1)
+    code = np.zeros(pos.shape[0], np.int64)
+    for b in range(bits):
+        for ax in range(3):
+            code |= ((q[:, ax] >> b) & 1) << (3 * b + ax)
+    return np.argsort(code, kind="stable")
+
+
 def radius_scales(rng: np.random.Generator, n: int, distribution=None) -> np.ndarray:
     """Per-body length scale factors relative to a template (SPEC §1 polydispersity).
 

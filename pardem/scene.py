@@ -19,7 +19,7 @@ import numpy as np
 from pardem.config import ConfigError, to_toml
 from pardem.contact.models import effective_moduli, eepa_row, hertz_row, linear_row, shear_to_young
 from pardem.engine import InstabilityError, SceneError, Simulation
-from pardem.insertion import BoxRegion, CylinderRegion, InsertionError, insert_random, radius_scales
+from pardem.insertion import BoxRegion, CylinderRegion, InsertionError, insert_random, morton_order, radius_scales
 from pardem.particles.quaternion import random_unit_quaternions
 from pardem.particles.shapes import clump_template, paired_sphere_template, sphere_template
 from pardem.walls.walls import ConstantVelocity, Fixed, MoveToPosition, MoveUntilForce, Wall
@@ -180,6 +180,10 @@ class Scene:
                                           scales=scales)
             except InsertionError as exc:
                 raise InsertionError(f"insert[{plan['index']}]: {exc}") from None
+            # global ids along a Morton curve of the box: neighbours in space are neighbours in memory
+            o = morton_order(com, sim.box_lo, sim.box_hi)
+            com, quat = com[o], quat[o]
+            scales = None if scales is None else np.asarray(scales)[o]
             sim.add_bodies(plan["template"], sp["material"], com, quat=quat, vel=ins["velocity"], scales=scales)
             plan["remaining"] -= n
             plan["next_time"] = sim.time + ins["batch_interval"]
