@@ -47,9 +47,11 @@ def signal_after(monkeypatch):
 
 
 def _strip(x):
-    """Results without wall times and paths (they differ between runs by nature)."""
+    """Results without wall times, paths and the load report (they differ between runs by nature; the
+    load report covers the part of a run since its last start)."""
     if isinstance(x, dict):
-        return {k: _strip(v) for k, v in x.items() if k not in ("wall_time", "wall_time_s", "checkpoint")}
+        return {k: _strip(v) for k, v in x.items()
+                if k not in ("wall_time", "wall_time_s", "checkpoint", "load_balance")}
     if isinstance(x, list):
         return [_strip(v) for v in x]
     return x
@@ -57,6 +59,15 @@ def _strip(x):
 
 def _json(path):
     return _strip(json.loads(Path(path).read_text()))
+
+
+def _series(path):
+    """A series CSV without its wall-clock column (``wall_s``, the silo's)."""
+    import csv
+    with open(path) as fh:
+        rows = list(csv.DictReader(fh))
+    assert rows
+    return [{k: v for k, v in r.items() if k != "wall_s"} for r in rows]
 
 
 def _interrupted(capsys, argv):
@@ -99,7 +110,7 @@ def test_silo_interrupted_in_fill_and_discharge_continues_bitwise(tmp_path, caps
     sa, sb = _json(a / "summary.json"), _json(b / "summary.json")
     assert sa["discharged_bodies"] > 20
     assert sb == sa
-    assert (b / "series.csv").read_text() == (a / "series.csv").read_text()
+    assert _series(b / "series.csv") == _series(a / "series.csv")
 
 
 def test_protocol_restart_refusals(tmp_path, capsys):
@@ -132,7 +143,7 @@ def test_signal_on_one_rank_stops_all_ranks_and_continues_bitwise(mpi_tmp_path, 
         return                               # rank 0 writes the results (the other may return first)
     sa, sb = _json(a / "summary.json"), _json(b / "summary.json")
     assert sb == sa and sa["ranks"] == 2
-    assert (b / "series.csv").read_text() == (a / "series.csv").read_text()
+    assert _series(b / "series.csv") == _series(a / "series.csv")
 
 
 @pytest.mark.mpi(n=2, timeout=600)
