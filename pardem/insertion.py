@@ -448,7 +448,7 @@ def morton_order(pos, lo, hi, bits=10) -> np.ndarray:
 
     Inserted bodies get their global ids in this order, so bodies near each other in space sit near
     each other in the arrays (sorted by global id): the pair loop then reads memory in a near-
-    sequential way instead of at random (ARCHITECTURE.md, "Data layout")."""
+    sequential way instead of at random (ARCHITECTURE.md, "Body store")."""
     pos = np.asarray(pos, dtype=float).reshape(-1, 3)
     lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
     ext = np.maximum(hi - lo, 1e-300)

@@ -139,8 +139,10 @@ class LoadRecord:
     each rank (they stay fixed between rebuilds) are weighted by the steps since the previous one.
 
     ``max/mean`` of a quantity over the run is Σ steps·max over ranks / Σ steps·mean: the slowdown
-    against a perfect balance if the work were proportional to it ("work": bodies + pairs). The measured counterpart is
-    the compute time (step wall time less time inside MPI calls) of the slowest rank over the mean.
+    against a perfect balance if the work were proportional to it ("work": bodies + pairs). The
+    measured counterpart is the compute time (step wall time less time inside MPI calls) of the
+    slowest rank over the mean. The record starts with the process: after a restart it covers the
+    continued part only.
     """
 
     def __init__(self):

@@ -67,7 +67,6 @@ class SerialDomain:
 
     def load_report(self, sim) -> dict:
         """One rank: balanced by definition (same keys as the MPI domain's report)."""
-        return {"balance_by": None, "balance_every": 0, "balances": 0, "bodies_max_over_mean": 1.0, "pairs_max_over_mean": 1.0,
-                "work_max_over_mean": 1.0,
-                "compute_time_max_over_mean": 1.0, "compute_time_s": [round(float(sim.wall_time_s), 3)],
-                "comm_time_s": [0.0]}
+        return {"balance_by": None, "balance_every": 0, "balances": 0, "bodies_max_over_mean": 1.0,
+                "pairs_max_over_mean": 1.0, "work_max_over_mean": 1.0, "compute_time_max_over_mean": 1.0,
+                "compute_time_s": [round(float(sim.wall_time_s), 3)], "comm_time_s": [0.0]}
