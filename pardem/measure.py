@@ -9,6 +9,12 @@ from __future__ import annotations
 import numpy as np
 
 
+def max_over_mean(values) -> float:
+    """Largest of per-rank values over their mean (1.0 when all are zero): the load imbalance."""
+    total = sum(values)
+    return float(max(values) / (total / len(values))) if total else 1.0
+
+
 def kinetic_energy(sim) -> float:
     """Translational plus rotational kinetic energy Σ ½ m v² + ½ ω·L over all ranks (J), summed exactly."""
     n = sim.n_bodies

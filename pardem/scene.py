@@ -338,7 +338,7 @@ def run_scene(cfg: dict, out_dir: str, steps=None, until=None, comm=None, overwr
             print(f"pardem: error: {message}", file=sys.stderr)
     finally:
         stop.restore()
-    from pardem.measure import coordination_number, kinetic_energy
+    from pardem.measure import coordination_number, kinetic_energy, max_over_mean
     work = sim.domain.work_per_rank(sim)
     summary = {
         "status": status, "message": message, "steps": sim.step_count, "simulated_time_s": sim.time,
@@ -347,7 +347,7 @@ def run_scene(cfg: dict, out_dir: str, steps=None, until=None, comm=None, overwr
         "critical_time_step_s": t_c,
         "bodies": int(sim.domain.sum(sim.n_bodies)), "spheres": int(sim.domain.sum(sim.n_elem_owned)),
         "contacts": sim.contacts, "grid": list(sim.domain.grid), "bodies_per_rank": work,
-        "max_over_mean_bodies": float(max(work) / (sum(work) / len(work))) if sum(work) else 1.0,
+        "max_over_mean_bodies": max_over_mean(work),
         "load_balance": sim.domain.load_report(sim),
         "coordination_number": coordination_number(sim), "kinetic_energy_J": kinetic_energy(sim),
         "inserted": scene.inserted, "not_inserted": int(sum(p["remaining"] for p in scene.pending)),

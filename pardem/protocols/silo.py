@@ -34,7 +34,7 @@ import sys
 import numpy as np
 
 from pardem.config import ConfigError, _check_table, _positive, validate
-from pardem.measure import SettleMonitor, kinetic_energy
+from pardem.measure import SettleMonitor, kinetic_energy, max_over_mean
 from pardem.protocols.stages import (ProtocolRun, SeriesRecorder, Stage, StageProgress, check_restart_dir,
                                      drop_checkpoints, ensure_dir)
 from pardem.walls.walls import MoveUntilForce
@@ -244,7 +244,6 @@ def _silo_stages(P: ProtocolRun, cfg: dict, silo: dict, out_dir: str) -> dict:
     R = 0.5 * silo["diameter"]
 
     def measure(_):
-        work = sim.domain.work_per_rank(sim)
         return {"time": sim.time, "step": sim.step_count, "wall_s": P.elapsed(),
                 "bodies": int(sim.domain.sum(sim.n_bodies)),
                 "discharged_bodies": discharged["count"], "discharged_mass_kg": discharged["mass"],
@@ -253,13 +252,18 @@ def _silo_stages(P: ProtocolRun, cfg: dict, silo: dict, out_dir: str) -> dict:
                 "bottom_stress_Pa": -float(sum(sim.wall_force[k, 2] for k in i_base)) / base_area
                 if silo["hopper_height"] == 0.0 else math.nan,
                 # owned bodies of the busiest rank over the mean (1 on one rank)
-                "bodies_max_over_mean": max(work) / (sum(work) / len(work)) if sum(work) else 1.0}
+                "bodies_max_over_mean": max_over_mean(sim.domain.work_per_rank(sim))}
 
     P.measure = measure
     # progress lines: bodies left and the load of the busiest rank (bodies over the mean)
     P.describe = lambda m: f"bodies {m['bodies']}, busiest rank {m['bodies_max_over_mean']:.2f} x mean"
-    settle = SettleMonitor(silo["settle_ke_pe"], window=3, z_tolerance=0.1, datum=np.zeros(3))
-    settle.history = st.setdefault("settle_history", [])      # shared: appended to in place
+    def settle_monitor(key):
+        """KE/PE below ``settle_ke_pe`` with constant Z; its history lives in the checkpointed state."""
+        monitor = SettleMonitor(silo["settle_ke_pe"], window=3, z_tolerance=0.1, datum=np.zeros(3))
+        monitor.history = st.setdefault(key, [])             # shared: appended to in place
+        return monitor
+
+    settle = settle_monitor("settle_history")
 
     def settled(_, res):
         # bulk density of the settled fill (see bulk_density)
@@ -287,11 +291,10 @@ def _silo_stages(P: ProtocolRun, cfg: dict, silo: dict, out_dir: str) -> dict:
         if silo["surcharge_release"] and results[-1].reason != "unstable":
             # consolidated, then unloaded: the lid is taken away and the bed settles under its own weight
             # before the gate opens (the powder over the orifice then carries only the stress history)
-            relax = SettleMonitor(silo["settle_ke_pe"], window=3, z_tolerance=0.1, datum=np.zeros(3))
-            relax.history = st.setdefault("release_history", [])
+            relax = settle_monitor("release_history")
 
             def release(_):
-                st["lid_stress_at_release_Pa"] = float(sim.wall_force[i_lid, 2]) / (math.pi * R**2)
+                st["lid_stress_at_release_Pa"] = float(sim.wall_force[i_lid, 2]) / base_area
                 sim.set_wall_active("lid", False)
 
             results.append(P.run(Stage("release", lambda _: relax.update(sim), silo["settle_max_time"],
