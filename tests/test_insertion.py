@@ -195,3 +195,23 @@ def test_timing_20000_spheres():
     d, _ = cKDTree(pos).query(pos, k=2)
     assert d[:, 1].min() >= 2 * rad.max() * (1 - 1e-12)
     print(f"\ninsert_random: {n} spheres in a cylinder at solid fraction 0.25: {dt:.3f} s")
+
+
+def test_rainfall_ids_follow_a_morton_curve():
+    """Scene insertion hands global ids out along a Morton curve of the box (memory locality), and
+    morton_order sorts by the interleaved bits of the cell coordinates."""
+    import tomllib
+    from pathlib import Path
+    from pardem.insertion import morton_order
+    from pardem.protocols.silo import expand
+    from pardem.scene import Scene
+    # the code of cell (x, y, z) in a 2 x 2 x 2 grid is x + 2 y + 4 z
+    corners = np.array([[0.75, 0.75, 0.75], [0.25, 0.25, 0.25], [0.75, 0.25, 0.25], [0.25, 0.75, 0.25]])
+    assert morton_order(corners, np.zeros(3), np.ones(3), bits=1).tolist() == [1, 2, 3, 0]
+    raw = tomllib.loads((Path(__file__).parent / "data" / "silo_tiny.toml").read_text())
+    scene = Scene(expand(raw)[0])
+    scene.insert_due()
+    sim = scene.sim
+    n = sim.n_bodies
+    assert n == 300 and np.all(np.diff(sim.body_gid[:n]) > 0)
+    assert np.array_equal(morton_order(sim.body_pos[:n], sim.box_lo, sim.box_hi), np.arange(n))
