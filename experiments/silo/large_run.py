@@ -73,11 +73,11 @@ def plot(on, off, path):
     fig, ax = plt.subplots(1, 3, figsize=(13, 3.8))
     for cols, label, style in ((on, "balancing on", "-"), (off, "balancing off", "--")):
         ax[0].plot(cols["time"], cols["bodies_max_over_mean"], style, label=label)
-        ax[1].plot(cols["step"], cols["wall_s"] / 60, style, label=label)
+        ax[1].plot(cols["step"] / 1000, cols["wall_s"] / 60, style, label=label)
     dis = on["stage"] == "discharge"
     ax[2].plot(on["time"][dis] - on["time"][dis][0], on["discharged_mass_kg"][dis], "-")
     ax[0].set(xlabel="simulated time (s)", ylabel="owned bodies: busiest rank / mean", ylim=(0.9, None))
-    ax[1].set(xlabel="step", ylabel="wall time (min)")
+    ax[1].set(xlabel="step (thousands)", ylabel="wall time (min)")
     ax[2].set(xlabel="time after opening (s)", ylabel="discharged mass (kg)", title="balancing on")
     for a in ax[:2]:
         a.legend()
