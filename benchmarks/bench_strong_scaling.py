@@ -81,7 +81,8 @@ def worker(a):
     if comm is not None:
         comm.Barrier()
     wall = time.perf_counter() - t0
-    mine = dict(n=sim.n_bodies, comm_s=sim.domain.comm_time_s - c0, ghosts=int(sim.body_gid.shape[0] - sim.n_bodies))
+    mine = dict(n=sim.n_bodies, comm_s=sim.domain.comm_time_s - c0, ghosts=int(sim.body_gid.shape[0] - sim.n_bodies),
+                pairs=int(sim.verlet.n))
     allp = comm.gather(mine, root=0) if comm is not None else [mine]
     if rank == 0:
         print("RESULT " + json.dumps(dict(ranks=size, steps=a.steps, wall_s=wall, rebuilds=sim.rebuilds - r0,
@@ -119,7 +120,8 @@ def main(argv=None):
         for ranks in (1, 2):
             r = run(ranks, a)
             runs.append(r)
-            share = ", ".join(f"rank {i}: {p['n']} bodies, {p['ghosts']} ghosts, comm {100 * p['comm_s'] / r['wall_s']:.1f} %"
+            share = ", ".join(f"rank {i}: {p['n']} bodies, {p['ghosts']} ghosts, {p['pairs']} listed pairs, "
+                              f"comm {100 * p['comm_s'] / r['wall_s']:.1f} %"
                               for i, p in enumerate(r["per_rank"]))
             print(f"run {k + 1}, {ranks} rank(s): {r['n']} spheres, {r['wall_s'] / r['steps'] * 1e3:.1f} ms/step, "
                   f"{r['n'] * r['steps'] / r['wall_s'] / 1e6:.2f} M p-steps/s, rebuilds {r['rebuilds']}; {share}",
