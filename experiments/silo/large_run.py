@@ -49,20 +49,25 @@ def describe(summary, cols) -> dict:
 
 
 def speedup(on, off) -> dict:
-    """Wall time of both runs over the steps both ran, from the recorded rows (same steps in both)."""
+    """Wall time of both runs over the steps both ran, from the recorded rows (same steps in both),
+    counted from the first row (step 0): the set-up before it, which includes any Numba compile
+    of a fresh copy, is left out."""
     last = min(on["step"][-1], off["step"][-1])
     s_on = on["step"][on["step"] <= last]
-    w_on = np.interp(last, on["step"], on["wall_s"])
-    w_off = np.interp(last, off["step"], off["wall_s"])
+    end_on = np.interp(last, on["step"], on["wall_s"])
+    end_off = np.interp(last, off["step"], off["wall_s"])
+    w_on = end_on - on["wall_s"][0]
+    w_off = end_off - off["wall_s"][0]
     # the same comparison restricted to the discharge, where the bed sinks through the cut plane
-    out = {"common_steps": int(last), "wall_on_s": float(w_on), "wall_off_s": float(w_off),
+    out = {"common_steps": int(last), "setup_on_s": float(on["wall_s"][0]), "setup_off_s": float(off["wall_s"][0]),
+           "wall_on_s": float(w_on), "wall_off_s": float(w_off),
            "speedup": float(w_off / w_on), "rows_compared": int(len(s_on))}
     first_dis = [on["step"][on["stage"] == "discharge"], off["step"][off["stage"] == "discharge"]]
     if len(first_dis[0]) and len(first_dis[1]) and first_dis[1][-1] > first_dis[0][0]:
         a = first_dis[0][0]
         out["discharge_steps"] = int(last - a)
-        out["discharge_speedup"] = float((w_off - np.interp(a, off["step"], off["wall_s"])) /
-                                         (w_on - np.interp(a, on["step"], on["wall_s"])))
+        out["discharge_speedup"] = float((end_off - np.interp(a, off["step"], off["wall_s"])) /
+                                         (end_on - np.interp(a, on["step"], on["wall_s"])))
     return out
 
 
