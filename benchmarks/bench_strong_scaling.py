@@ -33,7 +33,8 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
 sys.path.insert(0, os.path.dirname(HERE))
 import bench_throughput as bt  # noqa: E402
-from lammps_compare import MPI_ENV, morton_order  # noqa: E402
+from lammps_compare import MPI_ENV  # noqa: E402
+from pardem.insertion import morton_order  # noqa: E402
 
 
 def tiled_bed(tx, ty):

@@ -58,7 +58,7 @@ for p in (ROOT, HERE):
         sys.path.insert(0, p)
 
 import bench_throughput as bt  # noqa: E402
-from pardem.insertion import morton_order  # noqa: E402,F401  (bench_strong_scaling imports it from here)
+from pardem.insertion import morton_order  # noqa: E402
 
 CACHE = os.path.join(HERE, ".cache", "lammps")
 RESULTS = os.path.join(HERE, "results")

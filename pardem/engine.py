@@ -82,7 +82,6 @@ def _restore_rows(hist: np.ndarray, saved):
     hist[idx] = rows
 
 
-
 def element_order(n_elem: np.ndarray, order: np.ndarray) -> np.ndarray:
     """Element permutation that goes with the body permutation ``order``: bodies store their
     ``n_elem`` member spheres contiguously, so body k of the new order takes the old elements
@@ -92,6 +91,7 @@ def element_order(n_elem: np.ndarray, order: np.ndarray) -> np.ndarray:
     counts = n_elem[order]
     new_starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
     return np.repeat(starts[order] - new_starts, counts) + np.arange(int(counts.sum()), dtype=np.int64)
+
 
 class Simulation:
     """A DEM scene on one rank.
