@@ -70,6 +70,29 @@ def tangential_spring(sx, sy, sz, nx, ny, nz, vtx, vty, vtz, k_t, dt, limit):
     return sx, sy, sz, False
 
 
+@njit(cache=True, inline="always")
+def rolling_torques(mu_r, fn_abs, r_i, r_j, inertia_i, inertia_j, wrx, wry, wrz, inv_dt):
+    """Rolling friction (SPEC §2): a constant directional torque μ_r |f_n| R (N m) on each sphere
+    against the relative angular velocity ω_i − ω_j (rad/s), capped at I |ω_rel| / Δt so that it
+    never reverses the rotation within one step (``inv_dt`` = 1/Δt, s⁻¹). ``r_j = 0``: a wall,
+    no torque on j. One division and one square root per contact (the direction is formed once).
+
+    Returns ``(tix, tiy, tiz, tjx, tjy, tjz)``, the torques on i and on j."""
+    wmag = math.sqrt(wrx * wrx + wry * wry + wrz * wrz)
+    if not wmag > 0.0:
+        return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    inv_w = 1.0 / wmag
+    ex = wrx * inv_w
+    ey = wry * inv_w
+    ez = wrz * inv_w
+    rate = wmag * inv_dt
+    t_i = min(mu_r * fn_abs * r_i, inertia_i * rate)     # min: a select, no branch to mispredict
+    if not r_j > 0.0:
+        return -t_i * ex, -t_i * ey, -t_i * ez, 0.0, 0.0, 0.0
+    t_j = min(mu_r * fn_abs * r_j, inertia_j * rate)
+    return -t_i * ex, -t_i * ey, -t_i * ez, t_j * ex, t_j * ey, t_j * ez
+
+
 @njit(cache=True)
 def resolve_contact(row, delta, nx, ny, nz, vrx, vry, vrz, wrx, wry, wrz, m_eff, r_eff,
                     r_i, r_j, inertia_i, inertia_j, hist, k, use_history, dt):
@@ -121,23 +144,8 @@ def resolve_contact(row, delta, nx, ny, nz, vrx, vry, vrz, wrx, wry, wrz, m_eff,
     rtz_j = 0.0
     mu_r = row[P_MU_ROLL]
     if mu_r > 0.0:
-        wmag = math.sqrt(wrx * wrx + wry * wry + wrz * wrz)
-        if wmag > 0.0:
-            t_i = mu_r * abs(fn) * r_i
-            cap = inertia_i * wmag / dt
-            if t_i > cap:
-                t_i = cap
-            rtx_i = -t_i * wrx / wmag
-            rty_i = -t_i * wry / wmag
-            rtz_i = -t_i * wrz / wmag
-            if r_j > 0.0:
-                t_j = mu_r * abs(fn) * r_j
-                cap = inertia_j * wmag / dt
-                if t_j > cap:
-                    t_j = cap
-                rtx_j = t_j * wrx / wmag
-                rty_j = t_j * wry / wmag
-                rtz_j = t_j * wrz / wmag
+        rtx_i, rty_i, rtz_i, rtx_j, rty_j, rtz_j = rolling_torques(mu_r, abs(fn), r_i, r_j, inertia_i, inertia_j,
+                                                                   wrx, wry, wrz, 1.0 / dt)
     return fx, fy, fz, rtx_i, rty_i, rtz_i, rtx_j, rty_j, rtz_j, fn
 
 
@@ -275,6 +283,7 @@ def _pair_forces_one_row(pair_i, pair_j, pair_shift, n_pairs, box_len, n_owned_e
     eepa = model == EEPA
     sqrt_k1 = math.sqrt(k1)
     sqrt_kt = math.sqrt(kt)
+    inv_dt = 1.0 / dt
     max_ratio = stats[STAT_MAX_OVERLAP_RATIO]
     n_contacts = stats[STAT_CONTACTS]
     n_cols = history.shape[1]
@@ -398,25 +407,9 @@ def _pair_forces_one_row(pair_i, pair_j, pair_shift, n_pairs, box_len, n_owned_e
         rjy = 0.0
         rjz = 0.0
         if mu_r > 0.0:
-            wrx = wix - wjx
-            wry = wiy - wjy
-            wrz = wiz - wjz
-            wmag = math.sqrt(wrx * wrx + wry * wry + wrz * wrz)
-            if wmag > 0.0:
-                t_i = mu_r * abs(fn) * r_i
-                cap = body_inertia[bi] * wmag / dt
-                if t_i > cap:
-                    t_i = cap
-                rix = -t_i * wrx / wmag
-                riy = -t_i * wry / wmag
-                riz = -t_i * wrz / wmag
-                t_j = mu_r * abs(fn) * r_j
-                cap = body_inertia[bj] * wmag / dt
-                if t_j > cap:
-                    t_j = cap
-                rjx = t_j * wrx / wmag
-                rjy = t_j * wry / wmag
-                rjz = t_j * wrz / wmag
+            rix, riy, riz, rjx, rjy, rjz = rolling_torques(mu_r, abs(fn), r_i, r_j, body_inertia[bi],
+                                                           body_inertia[bj], wix - wjx, wiy - wjy, wiz - wjz,
+                                                           inv_dt)
         force[bi, 0] += fx
         force[bi, 1] += fy
         force[bi, 2] += fz
@@ -566,6 +559,7 @@ def wall_forces_listed(list_elem, list_wall, n_list, elem_pos, elem_radius, elem
     n_cols = wall_history.shape[2]
     use_history = n_cols > 0
     max_ratio = stats[STAT_MAX_OVERLAP_RATIO]
+    inv_dt = 1.0 / dt
     for q in range(n_list):
         w = list_wall[q]
         if not wall_active[w]:
@@ -670,15 +664,8 @@ def wall_forces_listed(list_elem, list_wall, n_list, elem_pos, elem_radius, elem
         riz = 0.0
         mu_r = params[r, P_MU_ROLL]
         if mu_r > 0.0:
-            wmag = math.sqrt(wx * wx + wy * wy + wz * wz)
-            if wmag > 0.0:
-                t_i = mu_r * abs(fn) * r_i
-                cap = body_inertia[b] * wmag / dt
-                if t_i > cap:
-                    t_i = cap
-                rix = -t_i * wx / wmag
-                riy = -t_i * wy / wmag
-                riz = -t_i * wz / wmag
+            rix, riy, riz, _tjx, _tjy, _tjz = rolling_torques(mu_r, abs(fn), r_i, 0.0, body_inertia[b], 0.0,
+                                                              wx, wy, wz, inv_dt)
         force[b, 0] += fx
         force[b, 1] += fy
         force[b, 2] += fz
