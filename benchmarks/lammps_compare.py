@@ -36,7 +36,11 @@ Printed: throughput (M particle-steps/s, wall time) of both codes, the ratio
 pardem/LAMMPS (median of the per-pair ratios of adjacent runs), rebuild
 counts, and peak memory per particle. ``--eepa`` also runs pardem with the
 EEPA model of bench_throughput.py (alternating with linear) and prints the
-EEPA/linear cost. Results go to benchmarks/results/lammps_compare.json.
+EEPA/linear cost, twice: from the separate runs, and from one process that holds
+both scenes and advances them in alternating chunks of ``--chunk`` steps (the
+machine's speed drifts over seconds here; in one process both models see the
+same drift, so the ratio is steadier). Results go to
+benchmarks/results/lammps_compare.json.
 """
 from __future__ import annotations
 
@@ -193,9 +197,60 @@ def worker(a):
         print("RESULT " + json.dumps(out), flush=True)
 
 
-def run_pardem(data_path, ranks, steps, model, order, mpirun):
+def worker_interleaved(a):
+    """Linear and EEPA scenes in one process (under mpirun when size > 1), advanced in alternating
+    chunks of ``a.chunk`` steps (``a.steps`` each); rank 0 prints one JSON line with the summed wall
+    time of each model and the EEPA/linear ratio of every pair of adjacent chunks. Both scenes see the
+    same machine at nearly the same moments, so drifts of the machine's speed over seconds cancel in
+    the ratio; the order within a pair of chunks alternates."""
+    comm = None
+    rank = 0
+    if a.mpi:
+        from mpi4py import MPI
+        comm = MPI.COMM_WORLD
+        rank = comm.Get_rank()
+    data = read_data_bed(a.data)
+    sims = {}
+    for model in ("linear", "eepa"):
+        domain = None
+        if comm is not None:
+            from pardem.decomposition.domain import MPIDomain
+            domain = MPIDomain(comm)
+        sims[model] = pardem_scene(data, model, a.order, domain)
+        sims[model].step(10)
+    wall = {m: 0.0 for m in sims}
+    chunks = {m: [] for m in sims}
+    r0 = {m: s.rebuilds for m, s in sims.items()}
+    done = 0
+    k = 0
+    while done < a.steps:
+        n = min(a.chunk, a.steps - done)
+        for m in (("linear", "eepa") if k % 2 == 0 else ("eepa", "linear")):
+            if comm is not None:
+                comm.Barrier()
+            t0 = time.perf_counter()
+            sims[m].step(n)
+            if comm is not None:
+                comm.Barrier()
+            dt = time.perf_counter() - t0
+            wall[m] += dt
+            chunks[m].append(dt)
+        done += n
+        k += 1
+    contacts = {m: s.contacts for m, s in sims.items()}      # collective
+    if rank == 0:
+        ratios = [e / l_ for e, l_ in zip(chunks["eepa"], chunks["linear"])]
+        out = dict(steps=a.steps, chunk=a.chunk, wall_s=wall, eepa_over_linear=wall["eepa"] / wall["linear"],
+                   chunk_ratio_median=float(np.median(ratios)), chunk_ratios=ratios,
+                   rebuilds={m: s.rebuilds - r0[m] for m, s in sims.items()},
+                   contacts=contacts)
+        print("RESULT " + json.dumps(out), flush=True)
+
+
+def run_pardem(data_path, ranks, steps, model, order, mpirun, chunk=100):
+    """One pardem worker run; ``model`` "interleaved": both models in one process (worker_interleaved)."""
     cmd = [sys.executable, os.path.abspath(__file__), "--worker", "--data", data_path, "--steps", str(steps),
-           "--model", model, "--order", order]
+           "--model", model, "--order", order, "--chunk", str(chunk)]
     if ranks > 1:
         cmd = [mpirun, "-np", str(ranks), "--bind-to", "none"] + cmd + ["--mpi"]
     env = dict(os.environ, **MPI_ENV)
@@ -277,9 +332,11 @@ def main(argv=None):
     p.add_argument("--mpi", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--data", default=None, help=argparse.SUPPRESS)
     p.add_argument("--model", default="linear", help=argparse.SUPPRESS)
+    p.add_argument("--chunk", type=int, default=100,
+                   help="with --eepa: steps per chunk of the interleaved EEPA/linear run (default 100)")
     a = p.parse_args(argv)
     if a.worker:
-        return worker(a)
+        return worker_interleaved(a) if a.model == "interleaved" else worker(a)
 
     mpirun = shutil.which("mpirun") or "mpirun"
     lmp = shutil.which("lmp")
@@ -301,7 +358,7 @@ def main(argv=None):
     res = dict(meta=dict(date=time.strftime("%Y-%m-%d %H:%M:%S"), cores=os.cpu_count(),
                          loadavg_start=os.getloadavg(), steps=a.steps, n=n, order=a.order), runs={})
     for ranks in ranks_list:
-        runs = dict(lammps=[], pardem=[], pardem_eepa=[])
+        runs = dict(lammps=[], pardem=[], pardem_eepa=[], interleaved=[])
         for r in range(a.repeat):
             if not a.no_lammps:
                 L = run_lammps(lmp, mpirun, ranks, a.steps)
@@ -320,6 +377,12 @@ def main(argv=None):
                 log(f"  {ranks} rank(s) run {r + 1}: pardem EEPA {E['wall_s']:6.2f} s  {E['mps']:6.2f} M p-steps/s"
                     f"  (CPU {E['cpu_s']:.2f} s)  rebuilds {E['rebuilds']:3d}  EEPA/linear "
                     f"{E['wall_s'] / P['wall_s']:.3f}")
+                I = run_pardem(bed, ranks, a.steps, "interleaved", a.order, mpirun, a.chunk)
+                runs["interleaved"].append(I)
+                log(f"  {ranks} rank(s) run {r + 1}: pardem EEPA and linear interleaved in one process "
+                    f"({a.steps // a.chunk} chunks of {a.chunk} steps each): EEPA {I['wall_s']['eepa']:6.2f} s, linear "
+                    f"{I['wall_s']['linear']:6.2f} s, EEPA/linear {I['eepa_over_linear']:.3f} (chunk pairs: median "
+                    f"{I['chunk_ratio_median']:.3f}, {min(I['chunk_ratios']):.2f}-{max(I['chunk_ratios']):.2f})")
         summ = {}
         pm = [x["mps"] for x in runs["pardem"]]
         summ["pardem_mps_median"] = float(np.median(pm))
@@ -339,6 +402,9 @@ def main(argv=None):
                                                         for e, p_ in zip(runs["pardem_eepa"], runs["pardem"])]))
             summ["eepa_over_linear_cpu"] = float(np.median([e["cpu_s"] / p_["cpu_s"]
                                                             for e, p_ in zip(runs["pardem_eepa"], runs["pardem"])]))
+        if runs["interleaved"]:
+            summ["eepa_over_linear_interleaved"] = float(np.median([x["eepa_over_linear"] for x in runs["interleaved"]]))
+            summ["eepa_over_linear_interleaved_runs"] = [x["eepa_over_linear"] for x in runs["interleaved"]]
         res["runs"][str(ranks)] = dict(runs=runs, summary=summ)
     res["meta"]["loadavg_end"] = os.getloadavg()
 
@@ -353,6 +419,9 @@ def main(argv=None):
               f"{s.get('lammps_mem_per_particle', float('nan')):7.0f}/{s['pardem_mem_per_particle']:<7.0f} "
               f"{s.get('eepa_over_linear', float('nan')):12.3f}  (CPU-time ratio pardem/LAMMPS speed "
               f"{s.get('ratio_cpu_median', float('nan')):.3f}, EEPA/linear CPU {s.get('eepa_over_linear_cpu', float('nan')):.3f})")
+        if "eepa_over_linear_interleaved" in s:
+            print(f"{'':5s} EEPA/linear interleaved in one process: median {s['eepa_over_linear_interleaved']:.3f} "
+                  f"(runs {', '.join(f'{x:.3f}' for x in s['eepa_over_linear_interleaved_runs'])})")
     print("(throughput: wall clock, median over runs; ratio: median of adjacent-run ratios; memory: LAMMPS "
           "'Per MPI rank memory allocation' / pardem peak RSS over the warm-JIT baseline, per particle of a rank)")
     os.makedirs(os.path.dirname(a.json), exist_ok=True)
