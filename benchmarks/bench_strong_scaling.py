@@ -91,6 +91,69 @@ def worker(a):
                                           top_force=float(sim.wall_force[1, 2]))), flush=True)
 
 
+def worker_interleaved(a):
+    """Under ``mpirun -n 2``: rank 0 holds the whole scene on one rank (serial domain) and both ranks
+    hold it decomposed; the two advance in alternating chunks of ``a.chunk`` steps (``a.steps``
+    each; the order within a pair of chunks alternates). While rank 0 runs its one-rank chunk,
+    rank 1 sleeps in a polled non-blocking barrier (its core idle, as in a one-rank run). The
+    machine's speed drifts over seconds here; both configurations see the same drift, so their
+    ratio is steadier than that of separate runs. Rank 0 prints one JSON line."""
+    from mpi4py import MPI
+    from pardem.decomposition.domain import MPIDomain
+    comm = MPI.COMM_WORLD
+    rank = comm.Get_rank()
+    if comm.Get_size() != 2:
+        raise SystemExit("--interleaved runs under mpirun -n 2")
+    tx, ty = (int(t) for t in a.tiles.split(","))
+    bed, bx, by = tiled_bed(tx, ty)
+    z_top = float(np.max(bed["pos"][:, 2] + 0.5 * bed["diam"]))
+
+    def scene(domain):
+        return bt.build_sim(bed["pos"], bed["diam"], bed["vel"], bed["omega"], bx, bt.linear_model(), bt.SKIN,
+                            z_top, domain=domain, box_y=by)
+
+    par = scene(MPIDomain(comm))
+    one = scene(None) if rank == 0 else None
+    del bed
+    par.step(10)
+    if one is not None:
+        one.step(10)
+
+    def idle_barrier():
+        req = comm.Ibarrier()
+        while not req.Test():
+            time.sleep(0.0005)
+
+    times = {1: [], 2: []}
+    c0 = par.domain.comm_time_s
+    done = k = 0
+    while done < a.steps:
+        n = min(a.chunk, a.steps - done)
+        for ranks in ((1, 2) if k % 2 == 0 else (2, 1)):
+            idle_barrier()
+            t0 = time.perf_counter()
+            if ranks == 1:
+                if one is not None:
+                    one.step(n)
+                idle_barrier()
+            else:
+                par.step(n)
+                comm.Barrier()
+            times[ranks].append(time.perf_counter() - t0)
+        done += n
+        k += 1
+    mine = dict(n=par.n_bodies, comm_s=par.domain.comm_time_s - c0, ghosts=int(par.body_gid.shape[0] - par.n_bodies),
+                pairs=int(par.verlet.n))
+    allp = comm.gather(mine, root=0)
+    if rank == 0:
+        same = bool(one.wall_force[1, 2] == par.wall_force[1, 2])
+        ratios = [t1 / t2 for t1, t2 in zip(times[1], times[2])]
+        print("RESULT " + json.dumps(dict(steps=a.steps, chunk=a.chunk, wall_s={"1": sum(times[1]), "2": sum(times[2])},
+                                          speedup=sum(times[1]) / sum(times[2]), chunk_speedups=ratios,
+                                          rebuilds={"1": one.rebuilds, "2": par.rebuilds}, per_rank=allp,
+                                          n=sum(p["n"] for p in allp), top_force_identical=same)), flush=True)
+
+
 def run(ranks, a):
     cmd = [sys.executable, os.path.abspath(__file__), "--worker", "--steps", str(a.steps), "--tiles", a.tiles]
     env = dict(os.environ, **MPI_ENV, NUMBA_NUM_THREADS="1")
@@ -105,6 +168,39 @@ def run(ranks, a):
     return json.loads(lines[-1][7:])
 
 
+def main_interleaved(a):
+    """``--interleaved``: ``--repeat`` invocations of :func:`worker_interleaved`."""
+    env = dict(os.environ, **MPI_ENV, NUMBA_NUM_THREADS="1")
+    env["PYTHONPATH"] = os.path.dirname(HERE) + os.pathsep + env.get("PYTHONPATH", "")
+    runs = []
+    for k in range(a.repeat):
+        cmd = ["mpirun", "-n", "2", "-x", "NUMBA_NUM_THREADS", "-x", "PYTHONPATH", sys.executable,
+               os.path.abspath(__file__), "--worker", "--interleaved", "--steps", str(a.steps), "--chunk",
+               str(a.chunk), "--tiles", a.tiles]
+        out = subprocess.run(cmd, capture_output=True, text=True, env=env)
+        lines = [ln for ln in out.stdout.splitlines() if ln.startswith("RESULT ")]
+        if out.returncode != 0 or not lines:
+            raise SystemExit(f"interleaved run failed:\n{out.stdout[-2000:]}\n{out.stderr[-3000:]}")
+        r = json.loads(lines[-1][7:])
+        runs.append(r)
+        cs = r["chunk_speedups"]
+        share = ", ".join(f"rank {i}: {p['n']} bodies, {p['ghosts']} ghosts, {p['pairs']} listed pairs, "
+                          f"comm {100 * p['comm_s'] / r['wall_s']['2']:.1f} %" for i, p in enumerate(r["per_rank"]))
+        print(f"run {k + 1} (interleaved, {len(cs)} chunk pairs of {r['chunk']} steps): 1 rank "
+              f"{r['wall_s']['1'] / r['steps'] * 1e3:.1f} ms/step, 2 ranks {r['wall_s']['2'] / r['steps'] * 1e3:.1f} "
+              f"ms/step, speed-up {r['speedup']:.3f} (chunk pairs: median {float(np.median(cs)):.2f}, "
+              f"{min(cs):.2f}-{max(cs):.2f}); rebuilds {r['rebuilds']['1']}/{r['rebuilds']['2']}; "
+              f"same top-wall force on 1 and 2 ranks: {r['top_force_identical']}; {share}", flush=True)
+    sp = [r["speedup"] for r in runs]
+    print(f"speed-up 1 -> 2 ranks (interleaved runs): {', '.join(f'{x:.3f}' for x in sp)}; "
+          f"median {float(np.median(sp)):.3f}, efficiency {50 * float(np.median(sp)):.0f} %")
+    path = a.json.replace(".json", "_interleaved.json") if a.json.endswith("strong_scaling.json") else a.json
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    with open(path, "w") as f:
+        json.dump(dict(runs=runs, speedups=sp, load_average=os.getloadavg()), f, indent=1)
+    print(f"wrote {os.path.relpath(path)}")
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--steps", type=int, default=300)
@@ -113,9 +209,14 @@ def main(argv=None):
     p.add_argument("--json", default=os.path.join(HERE, "results", "strong_scaling.json"))
     p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--mpi", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--interleaved", action="store_true",
+                   help="one mpirun -n 2 holding both the one-rank and the two-rank run, alternating chunks")
+    p.add_argument("--chunk", type=int, default=50, help="steps per chunk with --interleaved (default 50)")
     a = p.parse_args(argv)
     if a.worker:
-        return worker(a)
+        return worker_interleaved(a) if a.interleaved else worker(a)
+    if a.interleaved:
+        return main_interleaved(a)
     runs = []
     for k in range(a.repeat):
         for ranks in (1, 2):

@@ -300,7 +300,7 @@ def profile(sim, reps=300):
     towards the rebuild. Robust to kernel signature changes."""
     import pardem.engine as eng
 
-    names = [k for k in ("pair_forces", "wall_forces", "wall_forces_listed", "build_wall_list", "add_gravity",
+    names = [k for k in ("pair_forces", "wall_forces", "wall_forces_listed", "build_wall_list", "start_body_forces",
                          "kick", "kick_drift", "drift", "angular_velocity",
                          "place_elements", "max_displacement_sq", "remap_history") if hasattr(eng, k)]
     acc = {k: 0.0 for k in names}
@@ -514,7 +514,7 @@ def main(argv=None):
         integ = sum(prof.get(k, 0.0) for k in ("kick", "kick_drift", "drift", "angular_velocity", "place_elements"))
         labels["wall_forces_listed"] = "wall_forces (wall list)"
         rows = [(labels.get(k, k), prof[k]) for k in ("pair_forces", "wall_forces", "wall_forces_listed",
-                                                        "_rebuild", "max_displacement_sq", "add_gravity")
+                                                        "_rebuild", "max_displacement_sq", "start_body_forces")
                 if k in prof]
         rows.insert(2, ("integration: kick x2, drift, omega, place", integ))
         rest = step_s - sum(v for _, v in rows)

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pardem.contact.forces import (N_STATS, STAT_CONTACTS, STAT_MAX_OVERLAP_RATIO, add_gravity,
+from pardem.contact.forces import (N_STATS, STAT_CONTACTS, STAT_MAX_OVERLAP_RATIO, start_body_forces,
                                    build_wall_list, empty_history, pair_forces, single_row_fast_path,
                                    wall_forces_listed)
 from pardem.contact.models import (EEPA, HERTZ, LINEAR, P_K1, P_K2, P_KT, P_MODEL, P_MU,
@@ -589,10 +589,9 @@ class Simulation:
         """Forces and torques on bodies; with ``wall_totals`` also the exact (rank-independent)
         net force on each wall, a collective reduction (every rank passes the same flag)."""
         nb = self.n_bodies
-        self.body_force[:] = 0.0
-        self.body_torque[:] = 0.0
+        start_body_forces(self.body_force, self.body_torque, self.body_mass, self.gravity[0], self.gravity[1],
+                          self.gravity[2], nb)
         self._stats[:] = 0.0
-        add_gravity(self.body_force[:nb], self.body_mass[:nb], self.gravity[0], self.gravity[1], self.gravity[2])
         self._pair_kernel(self.pair_history, self.body_force, self.body_torque, self._stats)
         if len(self.walls):
             self.wall_partial_count[:] = 0

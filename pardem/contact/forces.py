@@ -684,12 +684,22 @@ def wall_forces_listed(list_elem, list_wall, n_list, elem_pos, elem_radius, elem
 
 
 @njit(cache=True)
-def add_gravity(force, body_mass, gx, gy, gz):
-    """Add m g to every body force (N)."""
+def start_body_forces(force, torque, body_mass, gx, gy, gz, n_owned):
+    """Start a force evaluation in one pass: force = m g (N) on the first ``n_owned`` bodies, 0 on the
+    rest (ghosts), torque = 0 (N m) everywhere. (Written as 0 + m g: the bits of zeroing, then adding.)"""
     for b in range(force.shape[0]):
-        force[b, 0] += body_mass[b] * gx
-        force[b, 1] += body_mass[b] * gy
-        force[b, 2] += body_mass[b] * gz
+        if b < n_owned:
+            m = body_mass[b]
+            force[b, 0] = 0.0 + m * gx
+            force[b, 1] = 0.0 + m * gy
+            force[b, 2] = 0.0 + m * gz
+        else:
+            force[b, 0] = 0.0
+            force[b, 1] = 0.0
+            force[b, 2] = 0.0
+        torque[b, 0] = 0.0
+        torque[b, 1] = 0.0
+        torque[b, 2] = 0.0
 
 
 def empty_history(n_rows: int, needed: bool) -> np.ndarray:

@@ -32,11 +32,40 @@ import time
 
 import numpy as np
 from mpi4py import MPI
+from numba import njit
 
 from pardem.engine import MAX_MEMBERS, SceneError
 from pardem.exact_sum import exact_sum_local, fsum_expansions, fsum_gathered
 
 GHOST_STATE_COLUMNS = 13  # pos 3, vel 3, omega 3, quat 4
+
+
+@njit(cache=True)
+def pack_ghost_state(index, pos, vel, omega, quat, buf):
+    """Rows ``index`` of the body state into ``buf`` (len(index), 13): position (m), velocity (m/s),
+    angular velocity (rad/s), orientation quaternion. One pass; NumPy's fancy indexing of four
+    (n, 3|4) arrays cost about 90 ns per row here."""
+    for r in range(index.shape[0]):
+        b = index[r]
+        for c in range(3):
+            buf[r, c] = pos[b, c]
+            buf[r, 3 + c] = vel[b, c]
+            buf[r, 6 + c] = omega[b, c]
+        for c in range(4):
+            buf[r, 9 + c] = quat[b, c]
+
+
+@njit(cache=True)
+def unpack_ghost_state(buf, first, pos, vel, omega, quat):
+    """The inverse of :func:`pack_ghost_state`: ``buf`` rows into body rows ``first, first + 1, ...``."""
+    for r in range(buf.shape[0]):
+        b = first + r
+        for c in range(3):
+            pos[b, c] = buf[r, c]
+            vel[b, c] = buf[r, 3 + c]
+            omega[b, c] = buf[r, 6 + c]
+        for c in range(4):
+            quat[b, c] = buf[r, 9 + c]
 
 
 def choose_grid(lengths, size: int, halo: float, periodic=(False, False, False)):
@@ -350,29 +379,20 @@ class MPIDomain:
         self._recv_counts = np.array(self.recv_counts, np.int64) * GHOST_STATE_COLUMNS
         self._send_displ = np.concatenate([[0], np.cumsum(self._send_counts)[:-1]])
         self._recv_displ = np.concatenate([[0], np.cumsum(self._recv_counts)[:-1]])
-        self._send_all = np.concatenate(self.send_idx) if self.size else np.zeros(0, np.int64)
+        self._send_all = np.concatenate(self.send_idx).astype(np.int64) if self.size else np.zeros(0, np.int64)
         self._sendbuf = np.empty((len(self._send_all), GHOST_STATE_COLUMNS))
         self._recvbuf = np.empty((int(sum(self.recv_counts)), GHOST_STATE_COLUMNS))
 
     def refresh_ghosts(self, sim):
         """Overwrite ghost rows with their owners' current state (one Alltoallv)."""
-        idx = self._send_all
         buf = self._sendbuf
-        buf[:, 0:3] = sim.body_pos[idx]
-        buf[:, 3:6] = sim.body_vel[idx]
-        buf[:, 6:9] = sim.body_omega[idx]
-        buf[:, 9:13] = sim.body_quat[idx]
+        pack_ghost_state(self._send_all, sim.body_pos, sim.body_vel, sim.body_omega, sim.body_quat, buf)
         rb = self._recvbuf
         t0 = time.perf_counter()
         self.comm.Alltoallv([buf, self._send_counts, self._send_displ, MPI.DOUBLE],
                             [rb, self._recv_counts, self._recv_displ, MPI.DOUBLE])
         self.comm_time_s += time.perf_counter() - t0
-        n = sim.n_bodies
-        g = rb.shape[0]
-        sim.body_pos[n:n + g] = rb[:, 0:3]
-        sim.body_vel[n:n + g] = rb[:, 3:6]
-        sim.body_omega[n:n + g] = rb[:, 6:9]
-        sim.body_quat[n:n + g] = rb[:, 9:13]
+        unpack_ghost_state(rb, sim.n_bodies, sim.body_pos, sim.body_vel, sim.body_omega, sim.body_quat)
 
     # ---------------------------------------------------------- reductions
     def _allreduce(self, x, op):
