@@ -217,3 +217,21 @@ def test_element_order_follows_the_body_order():
         expected = np.concatenate([np.arange(starts[b], starts[b] + n_elem[b]) for b in order]) if n \
             else np.zeros(0, np.int64)
         assert np.array_equal(element_order(n_elem, order), expected)
+
+
+def test_ghost_state_pack_round_trip():
+    """pack_ghost_state / unpack_ghost_state (the per-step ghost refresh) move position, velocity,
+    angular velocity and orientation of the listed rows, in order, into consecutive ghost rows."""
+    from pardem.decomposition.domain import GHOST_STATE_COLUMNS, pack_ghost_state, unpack_ghost_state
+    rng = np.random.default_rng(3)
+    n = 12
+    src = [rng.random((n, 3)), rng.random((n, 3)), rng.random((n, 3)), rng.random((n, 4))]
+    index = np.array([5, 0, 7, 11], np.int64)
+    buf = np.empty((len(index), GHOST_STATE_COLUMNS))
+    pack_ghost_state(index, *src, buf)
+    dst = [np.zeros((n + 8, 3)), np.zeros((n + 8, 3)), np.zeros((n + 8, 3)), np.zeros((n + 8, 4))]
+    first = n + 2
+    unpack_ghost_state(buf, first, *dst)
+    for a, b in zip(src, dst):
+        assert np.array_equal(b[first:first + len(index)], a[index])
+        assert not b[:first].any() and not b[first + len(index):].any()
