@@ -14,6 +14,11 @@ and overlap max-reduction, wall-force gather, migration and ghost rebuilds;
 ``MPIDomain.comm_time_s``).
 
     python benchmarks/bench_strong_scaling.py [--steps 300] [--repeat 2] [--tiles 5,2]
+                                              [--interleaved [--chunk 50]]
+
+``--interleaved``: one ``mpirun -n 2`` holds both the one-rank and the two-rank run and advances
+them in alternating chunks (:func:`worker_interleaved`), which is steadier on a machine whose speed
+drifts.
 
 Timings need two idle cores: on a shared machine the 2-rank run waits for descheduled ranks, which
 shows as communication time.
@@ -33,7 +38,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
 sys.path.insert(0, os.path.dirname(HERE))
 import bench_throughput as bt  # noqa: E402
-from lammps_compare import MPI_ENV  # noqa: E402
+from lammps_compare import MPI_ENV, alternate_chunks  # noqa: E402
 from pardem.insertion import morton_order  # noqa: E402
 
 
@@ -58,6 +63,19 @@ def tiled_bed(tx, ty):
     return out, tx * box, ty * box
 
 
+
+def tiled_scene(tiles: str):
+    """A builder ``domain -> Simulation`` of the tiled bed (``tiles`` "X,Y"): the linear model, floor
+    and top plane of the LAMMPS-comparison scene."""
+    tx, ty = (int(t) for t in tiles.split(","))
+    bed, bx, by = tiled_bed(tx, ty)
+    z_top = float(np.max(bed["pos"][:, 2] + 0.5 * bed["diam"]))
+
+    def build(domain):
+        return bt.build_sim(bed["pos"], bed["diam"], bed["vel"], bed["omega"], bx, bt.linear_model(), bt.SKIN,
+                            z_top, domain=domain, box_y=by)
+    return build
+
 def worker(a):
     comm, size, rank, domain = None, 1, 0, None
     if a.mpi:
@@ -66,12 +84,7 @@ def worker(a):
         comm = MPI.COMM_WORLD
         size, rank = comm.Get_size(), comm.Get_rank()
         domain = MPIDomain(comm)
-    tx, ty = (int(t) for t in a.tiles.split(","))
-    bed, bx, by = tiled_bed(tx, ty)
-    z_top = float(np.max(bed["pos"][:, 2] + 0.5 * bed["diam"]))
-    sim = bt.build_sim(bed["pos"], bed["diam"], bed["vel"], bed["omega"], bx, bt.linear_model(), bt.SKIN, z_top,
-                       domain=domain, box_y=by)
-    del bed
+    sim = tiled_scene(a.tiles)(domain)
     sim.step(10)                                   # setup, first builds, kernels from the cache
     c0 = sim.domain.comm_time_s
     r0 = sim.rebuilds
@@ -104,17 +117,10 @@ def worker_interleaved(a):
     rank = comm.Get_rank()
     if comm.Get_size() != 2:
         raise SystemExit("--interleaved runs under mpirun -n 2")
-    tx, ty = (int(t) for t in a.tiles.split(","))
-    bed, bx, by = tiled_bed(tx, ty)
-    z_top = float(np.max(bed["pos"][:, 2] + 0.5 * bed["diam"]))
-
-    def scene(domain):
-        return bt.build_sim(bed["pos"], bed["diam"], bed["vel"], bed["omega"], bx, bt.linear_model(), bt.SKIN,
-                            z_top, domain=domain, box_y=by)
-
+    scene = tiled_scene(a.tiles)
     par = scene(MPIDomain(comm))
     one = scene(None) if rank == 0 else None
-    del bed
+    del scene
     par.step(10)
     if one is not None:
         one.step(10)
@@ -124,24 +130,17 @@ def worker_interleaved(a):
         while not req.Test():
             time.sleep(0.0005)
 
-    times = {1: [], 2: []}
+    def one_rank(n):
+        if one is not None:
+            one.step(n)
+        idle_barrier()
+
+    def two_ranks(n):
+        par.step(n)
+        comm.Barrier()
+
     c0 = par.domain.comm_time_s
-    done = k = 0
-    while done < a.steps:
-        n = min(a.chunk, a.steps - done)
-        for ranks in ((1, 2) if k % 2 == 0 else (2, 1)):
-            idle_barrier()
-            t0 = time.perf_counter()
-            if ranks == 1:
-                if one is not None:
-                    one.step(n)
-                idle_barrier()
-            else:
-                par.step(n)
-                comm.Barrier()
-            times[ranks].append(time.perf_counter() - t0)
-        done += n
-        k += 1
+    times = alternate_chunks({1: one_rank, 2: two_ranks}, a.steps, a.chunk, idle_barrier)
     mine = dict(n=par.n_bodies, comm_s=par.domain.comm_time_s - c0, ghosts=int(par.body_gid.shape[0] - par.n_bodies),
                 pairs=int(par.verlet.n))
     allp = comm.gather(mine, root=0)

@@ -197,6 +197,27 @@ def worker(a):
         print("RESULT " + json.dumps(out), flush=True)
 
 
+def alternate_chunks(runners, steps, chunk, sync=lambda: None):
+    """Advance every runner ``steps`` steps in alternating chunks of ``chunk`` (the order within a
+    round reverses every other round); ``runners``: name -> callable(n) that advances n steps and
+    ends synchronised; ``sync`` is called before each timed chunk. Returns name -> list of chunk
+    wall times (s). Interleaved runs see the same drifts of the machine's speed, so their ratio is
+    steadier than that of separate runs."""
+    names = list(runners)
+    times = {m: [] for m in names}
+    done = k = 0
+    while done < steps:
+        n = min(chunk, steps - done)
+        for m in (names if k % 2 == 0 else names[::-1]):
+            sync()
+            t0 = time.perf_counter()
+            runners[m](n)
+            times[m].append(time.perf_counter() - t0)
+        done += n
+        k += 1
+    return times
+
+
 def worker_interleaved(a):
     """Linear and EEPA scenes in one process (under mpirun when size > 1), advanced in alternating
     chunks of ``a.chunk`` steps (``a.steps`` each); rank 0 prints one JSON line with the summed wall
@@ -218,25 +239,17 @@ def worker_interleaved(a):
             domain = MPIDomain(comm)
         sims[model] = pardem_scene(data, model, a.order, domain)
         sims[model].step(10)
-    wall = {m: 0.0 for m in sims}
-    chunks = {m: [] for m in sims}
     r0 = {m: s.rebuilds for m, s in sims.items()}
-    done = 0
-    k = 0
-    while done < a.steps:
-        n = min(a.chunk, a.steps - done)
-        for m in (("linear", "eepa") if k % 2 == 0 else ("eepa", "linear")):
-            if comm is not None:
-                comm.Barrier()
-            t0 = time.perf_counter()
-            sims[m].step(n)
-            if comm is not None:
-                comm.Barrier()
-            dt = time.perf_counter() - t0
-            wall[m] += dt
-            chunks[m].append(dt)
-        done += n
-        k += 1
+    barrier = comm.Barrier if comm is not None else (lambda: None)
+
+    def runner(sim):
+        def advance(n):
+            sim.step(n)
+            barrier()
+        return advance
+
+    chunks = alternate_chunks({m: runner(s) for m, s in sims.items()}, a.steps, a.chunk, barrier)
+    wall = {m: sum(t) for m, t in chunks.items()}
     contacts = {m: s.contacts for m, s in sims.items()}      # collective
     if rank == 0:
         ratios = [e / l_ for e, l_ in zip(chunks["eepa"], chunks["linear"])]

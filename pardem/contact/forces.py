@@ -72,7 +72,7 @@ def tangential_spring(sx, sy, sz, nx, ny, nz, vtx, vty, vtz, k_t, dt, limit):
 
 @njit(cache=True, inline="always")
 def rolling_torques(mu_r, fn_abs, r_i, r_j, inertia_i, inertia_j, wrx, wry, wrz, inv_dt):
-    """Rolling friction (SPEC §2): a constant directional torque μ_r |f_n| R (N m) on each sphere
+    """Rolling friction (SPEC §2.3, constant directional torque): μ_r |f_n| R (N m) on each sphere
     against the relative angular velocity ω_i − ω_j (rad/s), capped at I |ω_rel| / Δt so that it
     never reverses the rotation within one step (``inv_dt`` = 1/Δt, s⁻¹). ``r_j = 0``: a wall,
     no torque on j. One division and one square root per contact (the direction is formed once).
@@ -86,7 +86,7 @@ def rolling_torques(mu_r, fn_abs, r_i, r_j, inertia_i, inertia_j, wrx, wry, wrz,
     ey = wry * inv_w
     ez = wrz * inv_w
     rate = wmag * inv_dt
-    t_i = min(mu_r * fn_abs * r_i, inertia_i * rate)     # min: a select, no branch to mispredict
+    t_i = min(mu_r * fn_abs * r_i, inertia_i * rate)
     if not r_j > 0.0:
         return -t_i * ex, -t_i * ey, -t_i * ez, 0.0, 0.0, 0.0
     t_j = min(mu_r * fn_abs * r_j, inertia_j * rate)
