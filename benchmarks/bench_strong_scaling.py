@@ -14,11 +14,15 @@ and overlap max-reduction, wall-force gather, migration and ghost rebuilds;
 ``MPIDomain.comm_time_s``).
 
     python benchmarks/bench_strong_scaling.py [--steps 300] [--repeat 2] [--tiles 5,2]
-                                              [--interleaved [--chunk 50]]
+                                              [--interleaved [--chunk 50]] [--rebuild-cost]
 
 ``--interleaved``: one ``mpirun -n 2`` holds both the one-rank and the two-rank run and advances
 them in alternating chunks (:func:`worker_interleaved`), which is steadier on a machine whose speed
 drifts.
+
+``--rebuild-cost``: the wall time and page faults of neighbour rebuilds on 1 and 2 ranks, with
+and without pardem's malloc settings (``PARDEM_MALLOC_TUNING=0``; pardem/allocator.py): after the
+warm-up, ``--repeat`` forced rebuilds, each after 20 plain steps (:func:`worker_rebuild`).
 
 Timings need two idle cores: on a shared machine the 2-rank run waits for descheduled ranks, which
 shows as communication time.
@@ -153,13 +157,73 @@ def worker_interleaved(a):
                                           n=sum(p["n"] for p in allp), top_force_identical=same)), flush=True)
 
 
-def run(ranks, a):
-    cmd = [sys.executable, os.path.abspath(__file__), "--worker", "--steps", str(a.steps), "--tiles", a.tiles]
+def worker_rebuild(a):
+    """``--repeat`` forced neighbour rebuilds (each after 20 plain steps), timed between barriers;
+    rank 0 prints the median, the per-rebuild times and each rank's minor page faults."""
+    import resource
+    comm, rank, domain = None, 0, None
+    if a.mpi:
+        from mpi4py import MPI
+        from pardem.decomposition.domain import MPIDomain
+        comm = MPI.COMM_WORLD
+        rank = comm.Get_rank()
+        domain = MPIDomain(comm)
+    sim = tiled_scene(a.tiles)(domain)
+    sim.step(10)
+    times, faults = [], []
+    for _ in range(a.repeat):
+        sim.step(20)
+        if comm is not None:
+            comm.Barrier()
+        f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+        t0 = time.perf_counter()
+        sim._needs_rebuild = True
+        sim._update_ghosts_or_rebuild()
+        faults.append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0)
+        if comm is not None:
+            comm.Barrier()
+        times.append(time.perf_counter() - t0)
+    allf = comm.gather(faults, root=0) if comm is not None else [faults]
+    if rank == 0:
+        from pardem.allocator import keep_freed_memory
+        print("RESULT " + json.dumps(dict(ranks=1 if comm is None else comm.Get_size(), times_s=times,
+                                          median_s=float(np.median(times)), mean_s=float(np.mean(times)),
+                                          faults_per_rank=allf,
+                                          malloc_tuning=keep_freed_memory())), flush=True)
+
+
+def main_rebuild(a):
+    """``--rebuild-cost``: rebuild time on 1 and 2 ranks, with and without the malloc settings."""
+    out = []
+    for tuning in ("1", "0"):
+        for ranks in (1, 2):
+            os.environ["PARDEM_MALLOC_TUNING"] = tuning
+            r = run(ranks, a, extra=["--rebuild-cost"])
+            out.append(r)
+            fl = [int(np.median(f)) for f in r["faults_per_rank"]]
+            print(f"{ranks} rank(s), malloc settings {'on ' if r['malloc_tuning'] else 'off'}: rebuild mean "
+                  f"{r['mean_s'] * 1e3:.0f} ms, median {r['median_s'] * 1e3:.0f} ms "
+                  f"({', '.join(f'{t * 1e3:.0f}' for t in r['times_s'])}); "
+                  f"minor page faults per rebuild (median, per rank) {fl}", flush=True)
+    os.environ.pop("PARDEM_MALLOC_TUNING", None)
+    for tuning in (True, False):
+        one, two = [r["mean_s"] for r in out if r["malloc_tuning"] == tuning]
+        print(f"malloc settings {'on' if tuning else 'off'}: rebuild speed-up 1 -> 2 ranks (means) {one / two:.2f}")
+    path = os.path.join(os.path.dirname(a.json), "rebuild_cost.json")
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    with open(path, "w") as f:
+        json.dump(dict(runs=out, load_average=os.getloadavg()), f, indent=1)
+    print(f"wrote {os.path.relpath(path)}")
+
+
+def run(ranks, a, extra=()):
+    cmd = [sys.executable, os.path.abspath(__file__), "--worker", "--steps", str(a.steps), "--tiles", a.tiles,
+           "--repeat", str(a.repeat), *extra]
     env = dict(os.environ, **MPI_ENV, NUMBA_NUM_THREADS="1")
     env["PYTHONPATH"] = os.path.dirname(HERE) + os.pathsep + env.get("PYTHONPATH", "")
     if ranks > 1:
         cmd = ["mpirun", "-n", str(ranks), "--oversubscribe", "-x", "NUMBA_NUM_THREADS", "-x", "PYTHONPATH"] + \
-            cmd + ["--mpi"]
+            (["-x", "PARDEM_MALLOC_TUNING"] if "PARDEM_MALLOC_TUNING" in env else []) + cmd + ["--mpi"]
     out = subprocess.run(cmd, capture_output=True, text=True, env=env)
     lines = [ln for ln in out.stdout.splitlines() if ln.startswith("RESULT ")]
     if out.returncode != 0 or not lines:
@@ -211,11 +275,17 @@ def main(argv=None):
     p.add_argument("--interleaved", action="store_true",
                    help="one mpirun -n 2 holding both the one-rank and the two-rank run, alternating chunks")
     p.add_argument("--chunk", type=int, default=50, help="steps per chunk with --interleaved (default 50)")
+    p.add_argument("--rebuild-cost", action="store_true",
+                   help="time forced neighbour rebuilds on 1 and 2 ranks, with and without the malloc settings")
     a = p.parse_args(argv)
     if a.worker:
+        if a.rebuild_cost:
+            return worker_rebuild(a)
         return worker_interleaved(a) if a.interleaved else worker(a)
     if a.interleaved:
         return main_interleaved(a)
+    if a.rebuild_cost:
+        return main_rebuild(a)
     runs = []
     for k in range(a.repeat):
         for ranks in (1, 2):
