@@ -20,9 +20,10 @@ and overlap max-reduction, wall-force gather, migration and ghost rebuilds;
 them in alternating chunks (:func:`worker_interleaved`), which is steadier on a machine whose speed
 drifts.
 
-``--rebuild-cost``: the wall time and page faults of neighbour rebuilds on 1 and 2 ranks, with
-and without pardem's malloc settings (``PARDEM_MALLOC_TUNING=0``; pardem/allocator.py): after the
-warm-up, ``--repeat`` forced rebuilds, each after 20 plain steps (:func:`worker_rebuild`).
+``--rebuild-cost``: the wall time and page faults of neighbour rebuilds on 1 and 2 ranks under three
+malloc settings (:data:`REBUILD_SETTINGS`: pardem's, pardem/allocator.py; the 128 KiB threshold it
+used before; glibc's defaults): after the warm-up, ``--repeat`` forced rebuilds, each after 20 plain
+steps (:func:`worker_rebuild`).
 
 Timings need two idle cores: on a shared machine the 2-rank run waits for descheduled ranks, which
 shows as communication time.
@@ -192,23 +193,28 @@ def worker_rebuild(a):
                                           malloc_tuning=keep_freed_memory())), flush=True)
 
 
+REBUILD_SETTINGS = {                 # malloc settings compared by --rebuild-cost: name -> environment
+    "pardem": {},                                          # pardem/allocator.py
+    "threshold 128 KiB": {"MALLOC_MMAP_THRESHOLD_": "131072"},   # pardem until 2026-12-18
+    "glibc defaults": {"PARDEM_MALLOC_TUNING": "0"},
+}
+
+
 def main_rebuild(a):
-    """``--rebuild-cost``: rebuild time on 1 and 2 ranks, with and without the malloc settings."""
+    """``--rebuild-cost``: rebuild time on 1 and 2 ranks under each of :data:`REBUILD_SETTINGS`."""
     out = []
-    for tuning in ("1", "0"):
+    for name, env in REBUILD_SETTINGS.items():
         for ranks in (1, 2):
-            os.environ["PARDEM_MALLOC_TUNING"] = tuning
-            r = run(ranks, a, extra=["--rebuild-cost"])
+            r = run(ranks, a, extra=["--rebuild-cost"], env=env)
+            r["setting"] = name
             out.append(r)
             fl = [int(np.median(f)) for f in r["faults_per_rank"]]
-            print(f"{ranks} rank(s), malloc settings {'on ' if r['malloc_tuning'] else 'off'}: rebuild mean "
-                  f"{r['mean_s'] * 1e3:.0f} ms, median {r['median_s'] * 1e3:.0f} ms "
-                  f"({', '.join(f'{t * 1e3:.0f}' for t in r['times_s'])}); "
+            print(f"{ranks} rank(s), {name}: rebuild mean {r['mean_s'] * 1e3:.0f} ms, median "
+                  f"{r['median_s'] * 1e3:.0f} ms ({', '.join(f'{t * 1e3:.0f}' for t in r['times_s'])}); "
                   f"minor page faults per rebuild (median, per rank) {fl}", flush=True)
-    os.environ.pop("PARDEM_MALLOC_TUNING", None)
-    for tuning in (True, False):
-        one, two = [r["mean_s"] for r in out if r["malloc_tuning"] == tuning]
-        print(f"malloc settings {'on' if tuning else 'off'}: rebuild speed-up 1 -> 2 ranks (means) {one / two:.2f}")
+    for name in REBUILD_SETTINGS:
+        one, two = [r["mean_s"] for r in out if r["setting"] == name]
+        print(f"{name}: rebuild speed-up 1 -> 2 ranks (means) {one / two:.2f}")
     path = os.path.join(os.path.dirname(a.json), "rebuild_cost.json")
     os.makedirs(os.path.dirname(path), exist_ok=True)
     with open(path, "w") as f:
@@ -216,14 +222,15 @@ def main_rebuild(a):
     print(f"wrote {os.path.relpath(path)}")
 
 
-def run(ranks, a, extra=()):
+def run(ranks, a, extra=(), env=None):
     cmd = [sys.executable, os.path.abspath(__file__), "--worker", "--steps", str(a.steps), "--tiles", a.tiles,
            "--repeat", str(a.repeat), *extra]
-    env = dict(os.environ, **MPI_ENV, NUMBA_NUM_THREADS="1")
+    extra_env = dict(env or {})
+    env = dict(os.environ, **MPI_ENV, NUMBA_NUM_THREADS="1", **extra_env)
     env["PYTHONPATH"] = os.path.dirname(HERE) + os.pathsep + env.get("PYTHONPATH", "")
     if ranks > 1:
         cmd = ["mpirun", "-n", str(ranks), "--oversubscribe", "-x", "NUMBA_NUM_THREADS", "-x", "PYTHONPATH"] + \
-            (["-x", "PARDEM_MALLOC_TUNING"] if "PARDEM_MALLOC_TUNING" in env else []) + cmd + ["--mpi"]
+            [x for k in extra_env for x in ("-x", k)] + cmd + ["--mpi"]
     out = subprocess.run(cmd, capture_output=True, text=True, env=env)
     lines = [ln for ln in out.stdout.splitlines() if ln.startswith("RESULT ")]
     if out.returncode != 0 or not lines:
@@ -276,7 +283,7 @@ def main(argv=None):
                    help="one mpirun -n 2 holding both the one-rank and the two-rank run, alternating chunks")
     p.add_argument("--chunk", type=int, default=50, help="steps per chunk with --interleaved (default 50)")
     p.add_argument("--rebuild-cost", action="store_true",
-                   help="time forced neighbour rebuilds on 1 and 2 ranks, with and without the malloc settings")
+                   help="time forced neighbour rebuilds on 1 and 2 ranks under three malloc settings")
     a = p.parse_args(argv)
     if a.worker:
         if a.rebuild_cost:

@@ -1,20 +1,23 @@
-"""Keep freed memory mapped: glibc ``malloc`` settings for a DEM run (ARCHITECTURE.md, "Memory").
+"""Keep freed memory mapped: glibc ``malloc`` settings for a DEM run (ARCHITECTURE.md, "Memory at rebuilds").
 
 A neighbour rebuild frees and reallocates most per-body and per-pair arrays (ghost rows dropped
 and appended, bodies migrated and sorted, the pair list and its history rebuilt). With glibc's
 defaults, arrays above the dynamic ``mmap`` threshold are unmapped when freed and the top of the
 heap is trimmed, so every rebuild maps its memory afresh and takes a page fault for each 4 KiB
-page it touches. On a 98 500-sphere rank that was about 40 000 faults per rebuild, and more time
-than the rebuild's own work (benchmarks/README.md, "Session 7"). Two settings keep the pages:
+page it touches (until 2026-12-18 pardem even fixed the threshold at 128 KiB, to return freed
+arrays to the system). On a 98 500-sphere rank that was about 40 000 faults per rebuild, 25 % of
+the rebuild's time (benchmarks/README.md, "Session 7"). Two settings keep the pages:
 
 * ``M_MMAP_THRESHOLD`` fixed at glibc's largest value (32 MiB on 64-bit): blocks up to that size
   come from the heap, and the threshold no longer adapts;
 * ``M_TRIM_THRESHOLD`` at 2 GiB: freed memory at the top of the heap is kept for reuse.
 
-The resident size then stays at its high-water mark between rebuilds; the high-water mark itself
-does not change (867 vs 868 B per particle, ``bench_throughput.py --memory-only``). Applied once
-per process by :class:`pardem.engine.Simulation`; ``PARDEM_MALLOC_TUNING=0`` turns it off. Other
-C libraries (musl, macOS) are left alone.
+The resident size then stays at its high-water mark between rebuilds. The high-water mark per
+particle: 868 B against 867 B with the 128 KiB threshold (``bench_throughput.py --memory-only``,
+incremental); over 100 forced rebuilds of a 19 700-sphere bed 858 B against 826 B, flat from
+rebuild to rebuild. Applied when pardem is imported; ``PARDEM_MALLOC_TUNING=0`` (glibc's defaults)
+or a user's own ``MALLOC_MMAP_THRESHOLD_`` / ``MALLOC_TRIM_THRESHOLD_`` turn it off. Other C
+libraries (musl, macOS) are left alone.
 """
 from __future__ import annotations
 
@@ -36,7 +39,8 @@ def keep_freed_memory() -> bool:
     if _applied is not None:
         return _applied
     _applied = False
-    if os.environ.get("PARDEM_MALLOC_TUNING", "1") == "0" or not sys.platform.startswith("linux"):
+    if (os.environ.get("PARDEM_MALLOC_TUNING", "1") == "0" or not sys.platform.startswith("linux")
+            or "MALLOC_MMAP_THRESHOLD_" in os.environ or "MALLOC_TRIM_THRESHOLD_" in os.environ):
         return False
     try:
         libc = ctypes.CDLL(None)

@@ -30,7 +30,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pardem.allocator import keep_freed_memory
 from pardem.contact.forces import (N_STATS, STAT_CONTACTS, STAT_MAX_OVERLAP_RATIO, start_body_forces,
                                    build_wall_list, empty_history, pair_forces, single_row_fast_path,
                                    wall_forces_listed)
@@ -106,7 +105,6 @@ class Simulation:
 
     def __init__(self, box_lo, box_hi, periodic=(False, False, False), gravity=(0.0, 0.0, -9.81),
                  skin=None, max_overlap_fraction=0.5, seed=0, energy_blowup_factor=1e6, domain=None):
-        keep_freed_memory()           # rebuilds reuse mapped pages (pardem/allocator.py)
         self.box_lo = np.asarray(box_lo, dtype=float)
         self.box_hi = np.asarray(box_hi, dtype=float)
         if np.any(self.box_hi <= self.box_lo):
