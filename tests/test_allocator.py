@@ -1,9 +1,13 @@
 """The malloc settings of pardem/allocator.py (glibc)."""
 import os
+import platform
 import subprocess
 import sys
 
+import pytest
 
+
+@pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="the settings apply to glibc only")
 def test_malloc_settings_keep_freed_pages_mapped():
     """pardem/allocator.py: after keep_freed_memory(), 60 MiB of freed 3 MiB arrays (a rebuild's
     pattern: many arrays freed and reallocated) is reused without page faults; with
