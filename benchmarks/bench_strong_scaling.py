@@ -14,11 +14,15 @@ and overlap max-reduction, wall-force gather, migration and ghost rebuilds;
 ``MPIDomain.comm_time_s``).
 
     python benchmarks/bench_strong_scaling.py [--steps 300] [--repeat 2] [--tiles 5,2]
-                                              [--interleaved [--chunk 50]] [--rebuild-cost]
+                                              [--interleaved [--chunk 50] [--time-balance]] [--rebuild-cost]
 
 ``--interleaved``: one ``mpirun -n 2`` holds both the one-rank and the two-rank run and advances
 them in alternating chunks (:func:`worker_interleaved`), which is steadier on a machine whose speed
 drifts.
+
+``--time-balance`` (with ``--interleaved``): a third configuration in the same rotation, the 2-rank
+run with ``balance_by = "time"`` (cuts weighted by each rank's measured compute time per unit of
+work, re-placed at rebuilds), beside the default work balancing.
 
 ``--rebuild-cost``: the wall time and page faults of neighbour rebuilds on 1 and 2 ranks under three
 malloc settings (:data:`REBUILD_SETTINGS`: pardem's, pardem/allocator.py; the 128 KiB threshold it
@@ -124,11 +128,12 @@ def worker_interleaved(a):
         raise SystemExit("--interleaved runs under mpirun -n 2")
     scene = tiled_scene(a.tiles)
     par = scene(MPIDomain(comm))
+    timed = scene(MPIDomain(comm, balance_by="time")) if a.time_balance else None
     one = scene(None) if rank == 0 else None
     del scene
-    par.step(10)
-    if one is not None:
-        one.step(10)
+    for sim in (par, timed, one):
+        if sim is not None:
+            sim.step(10)
 
     def idle_barrier():
         req = comm.Ibarrier()
@@ -144,18 +149,34 @@ def worker_interleaved(a):
         par.step(n)
         comm.Barrier()
 
+    def two_ranks_time_balanced(n):
+        timed.step(n)
+        comm.Barrier()
+
+    runners = {1: one_rank, 2: two_ranks}
+    if timed is not None:
+        runners["2t"] = two_ranks_time_balanced
     c0 = par.domain.comm_time_s
-    times = alternate_chunks({1: one_rank, 2: two_ranks}, a.steps, a.chunk, idle_barrier)
+    c0t = timed.domain.comm_time_s if timed is not None else 0.0
+    times = alternate_chunks(runners, a.steps, a.chunk, idle_barrier)
     mine = dict(n=par.n_bodies, comm_s=par.domain.comm_time_s - c0, ghosts=int(par.body_gid.shape[0] - par.n_bodies),
                 pairs=int(par.verlet.n))
+    if timed is not None:
+        mine["time_balanced"] = dict(n=timed.n_bodies, comm_s=timed.domain.comm_time_s - c0t,
+                                     balances=timed.domain.balances,
+                                     cost_factors=[round(float(f), 3) for f in timed.domain.cost_factors])
     allp = comm.gather(mine, root=0)
     if rank == 0:
-        same = bool(one.wall_force[1, 2] == par.wall_force[1, 2])
+        same = bool(one.wall_force[1, 2] == par.wall_force[1, 2]) and \
+            (timed is None or bool(one.wall_force[1, 2] == timed.wall_force[1, 2]))
         ratios = [t1 / t2 for t1, t2 in zip(times[1], times[2])]
-        print("RESULT " + json.dumps(dict(steps=a.steps, chunk=a.chunk, wall_s={"1": sum(times[1]), "2": sum(times[2])},
-                                          speedup=sum(times[1]) / sum(times[2]), chunk_speedups=ratios,
-                                          rebuilds={"1": one.rebuilds, "2": par.rebuilds}, per_rank=allp,
-                                          n=sum(p["n"] for p in allp), top_force_identical=same)), flush=True)
+        out = dict(steps=a.steps, chunk=a.chunk, wall_s={str(k): sum(v) for k, v in times.items()},
+                   speedup=sum(times[1]) / sum(times[2]), chunk_speedups=ratios,
+                   rebuilds={"1": one.rebuilds, "2": par.rebuilds}, per_rank=allp,
+                   n=sum(p["n"] for p in allp), top_force_identical=same)
+        if timed is not None:
+            out["speedup_time_balanced"] = sum(times[1]) / sum(times["2t"])
+        print("RESULT " + json.dumps(out), flush=True)
 
 
 def worker_rebuild(a):
@@ -246,7 +267,7 @@ def main_interleaved(a):
     for k in range(a.repeat):
         cmd = ["mpirun", "-n", "2", "-x", "NUMBA_NUM_THREADS", "-x", "PYTHONPATH", sys.executable,
                os.path.abspath(__file__), "--worker", "--interleaved", "--steps", str(a.steps), "--chunk",
-               str(a.chunk), "--tiles", a.tiles]
+               str(a.chunk), "--tiles", a.tiles] + (["--time-balance"] if a.time_balance else [])
         out = subprocess.run(cmd, capture_output=True, text=True, env=env)
         lines = [ln for ln in out.stdout.splitlines() if ln.startswith("RESULT ")]
         if out.returncode != 0 or not lines:
@@ -261,9 +282,17 @@ def main_interleaved(a):
               f"ms/step, speed-up {r['speedup']:.3f} (chunk pairs: median {float(np.median(cs)):.2f}, "
               f"{min(cs):.2f}-{max(cs):.2f}); rebuilds {r['rebuilds']['1']}/{r['rebuilds']['2']}; "
               f"same top-wall force on 1 and 2 ranks: {r['top_force_identical']}; {share}", flush=True)
+        if "speedup_time_balanced" in r:
+            tb = [p["time_balanced"] for p in r["per_rank"]]
+            print(f"    time-balanced 2-rank run (balance_by = \"time\"): {r['wall_s']['2t'] / r['steps'] * 1e3:.1f} "
+                  f"ms/step, speed-up {r['speedup_time_balanced']:.3f}; bodies {[p['n'] for p in tb]}, "
+                  f"cost factors {tb[0]['cost_factors']}, balances {tb[0]['balances']}", flush=True)
     sp = [r["speedup"] for r in runs]
     print(f"speed-up 1 -> 2 ranks (interleaved runs): {', '.join(f'{x:.3f}' for x in sp)}; "
           f"median {float(np.median(sp)):.3f}, efficiency {50 * float(np.median(sp)):.0f} %")
+    if a.time_balance:
+        st = [r["speedup_time_balanced"] for r in runs]
+        print(f"speed-up with balance_by = \"time\": {', '.join(f'{x:.3f}' for x in st)}; median {float(np.median(st)):.3f}")
     path = a.json.replace(".json", "_interleaved.json") if a.json.endswith("strong_scaling.json") else a.json
     os.makedirs(os.path.dirname(path), exist_ok=True)
     with open(path, "w") as f:
@@ -282,6 +311,8 @@ def main(argv=None):
     p.add_argument("--interleaved", action="store_true",
                    help="one mpirun -n 2 holding both the one-rank and the two-rank run, alternating chunks")
     p.add_argument("--chunk", type=int, default=50, help="steps per chunk with --interleaved (default 50)")
+    p.add_argument("--time-balance", action="store_true",
+                   help="with --interleaved: also a 2-rank run with balance_by = \"time\" in the same rotation")
     p.add_argument("--rebuild-cost", action="store_true",
                    help="time forced neighbour rebuilds on 1 and 2 ranks under three malloc settings")
     a = p.parse_args(argv)

@@ -19,7 +19,8 @@ Layout (units SI; see README "Scene files")::
     [[insert]]    species, count | solid_volume, region, batch, batch_interval, velocity
     [run]         steps | until, log_interval
     [decomposition]  grid (processor grid, default automatic), balance_every (rebuilds; 0 = off),
-                     balance_by ("work" = bodies + listed pairs, or "bodies")
+                     balance_by ("work" = bodies + listed pairs, "bodies", or "time" = work
+                     weighted by each rank's measured compute time per unit of work)
     [output]      checkpoint_interval (steps), checkpoint_minutes, snapshot_interval (steps), contacts
     [scaling]     reference_radius, radius, adhesion_exponent, scale_stiffness (pardem.scaling)
 """
@@ -101,6 +102,7 @@ REGION = {"kind": ("str", REQ), "lo": ("vec3", None), "hi": ("vec3", None), "cen
 INSERT = {"species": ("str", REQ), "count": ("int", None), "solid_volume": ("num", None), "region": ("table", REQ),
           "batch": ("int", None), "batch_interval": ("num", 0.0), "velocity": ("vec3", [0.0, 0.0, 0.0]),
           "seed": ("int", None)}
+BALANCE_BY = ("work", "bodies", "time")     # decomposition.balance_by (pardem.decomposition.domain)
 DECOMPOSITION = {"grid": ("int3", None), "balance_every": ("int", 10), "balance_by": ("str", "work")}
 OUTPUT = {"checkpoint_interval": ("int", 0), "checkpoint_minutes": ("num", 0.0), "snapshot_interval": ("int", 0),
           "contacts": ("bool", False)}
@@ -318,9 +320,9 @@ def validate(raw: dict) -> dict:
     cfg["decomposition"] = _check_table(raw.get("decomposition", {}), DECOMPOSITION, "decomposition")
     if cfg["decomposition"]["balance_every"] < 0:
         raise ConfigError("decomposition.balance_every: must be >= 0 (0 switches load balancing off)")
-    if cfg["decomposition"]["balance_by"] not in ("work", "bodies"):
-        raise ConfigError(f"decomposition.balance_by: must be 'work' (bodies + listed pairs) or 'bodies', "
-                          f"got {cfg['decomposition']['balance_by']!r}")
+    if cfg["decomposition"]["balance_by"] not in BALANCE_BY:
+        raise ConfigError(f"decomposition.balance_by: must be 'work' (bodies + listed pairs), 'bodies' or "
+                          f"'time' (work weighted by measured compute time), got {cfg['decomposition']['balance_by']!r}")
     cfg["output"] = _check_table(raw.get("output", {}), OUTPUT, "output")
     _positive(cfg["output"]["checkpoint_interval"], "output.checkpoint_interval", allow_zero=True)
     _positive(cfg["output"]["checkpoint_minutes"], "output.checkpoint_minutes", allow_zero=True)

@@ -124,6 +124,7 @@ class Simulation:
         self.dt = None
         self.rebuilds = 0
         self.wall_time_s = 0.0
+        self._step_started = None     # perf_counter() at the start of the running step() call
         self._ready = False
         self.domain = domain if domain is not None else SerialDomain()
         n0 = 0
@@ -664,7 +665,7 @@ class Simulation:
         self.setup()
         dt = self.dt
         h = 0.5 * dt
-        t0 = time.perf_counter()
+        t0 = self._step_started = time.perf_counter()
         # wall totals every step only when a motion law reads them; else on the last step
         every_step = any(getattr(w.motion, "uses_force", True) for w in self.walls)
         for step_k in range(n_steps):
@@ -686,6 +687,15 @@ class Simulation:
         angular_velocity(self.body_quat, self.body_angmom, self.body_inertia, self.body_isotropic,
                          self.body_omega, self.n_bodies)
         self.wall_time_s += time.perf_counter() - t0
+        self._step_started = None
+
+    def busy_time_s(self) -> float:
+        """Wall time spent inside :meth:`step` so far (s), the running call included: what time-weighted
+        load balancing measures (time between calls, output and the like, is not the engine's)."""
+        t = self.wall_time_s
+        if self._step_started is not None:
+            t += time.perf_counter() - self._step_started
+        return t
 
     def run(self, steps=None, until=None, callback=None, callback_interval=1000):
         """Run for ``steps`` steps or until simulated time ``until`` (s); ``callback(sim)`` every interval."""

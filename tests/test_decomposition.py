@@ -88,11 +88,11 @@ def test_serial_domain_scene_runs_and_counts():
 
 
 # ------------------------------------------------------------------ MPI
-def _invariance(n_bodies, steps):
+def _invariance(n_bodies, steps, domain=None):
     from mpi4py import MPI
     from pardem.decomposition.domain import MPIDomain
     comm = MPI.COMM_WORLD
-    par = compaction_scene(n_bodies, domain=MPIDomain(comm, balance_every=3))
+    par = compaction_scene(n_bodies, domain=domain or MPIDomain(comm, balance_every=3))
     par.run(steps=steps)
     parts = comm.allgather(state(par))
     ser = compaction_scene(n_bodies)          # the same scene on one rank, computed by every rank
@@ -104,11 +104,26 @@ def _invariance(n_bodies, steps):
     assert par.rebuilds == ser.rebuilds and par.rebuilds >= 10
     assert par.domain.migrations > 0 and (b["hist"][:, 3] > 0).any()  # plastic history travelled
     assert par.contacts == ser.contacts
+    return par
 
 
 @pytest.mark.mpi(n=2, timeout=600)
-def test_rank_invariance_2_ranks():
-    _invariance(500, 1200)
+def test_rank_invariance_2_ranks_with_time_balancing():
+    """Time-weighted balancing (balance_by = "time") with rank 1 measured 3 x slower than it is:
+    the cuts give rank 1 about a quarter of the work (its cost factor 1.5 against 0.5), and the
+    trajectory is still bitwise that of one rank."""
+    from mpi4py import MPI
+    from pardem.decomposition.domain import MPIDomain
+
+    class SlowRankOne(MPIDomain):            # a core at a third of the speed, as the balancer sees it
+        def interval_compute_s(self, sim):
+            t = super().interval_compute_s(sim)
+            return 3.0 * t if self.rank == 1 else t
+
+    par = _invariance(500, 1200, SlowRankOne(MPI.COMM_WORLD, balance_every=3, balance_by="time"))
+    bodies = par.domain.work_per_rank(par)
+    assert par.domain.balances >= 3 and par.domain.cost_factors[1] > 1.2 > 0.8 > par.domain.cost_factors[0]
+    assert 0.12 <= bodies[1] / sum(bodies) <= 0.38, bodies
 
 
 @pytest.mark.mpi(n=3, timeout=900)
@@ -119,6 +134,17 @@ def test_rank_invariance_3_ranks():
 @pytest.mark.mpi(n=4, timeout=900)
 def test_rank_invariance_4_ranks_and_load_balance():
     _invariance(400, 900)
+
+
+def test_rank_cost_factors_scale_work_by_measured_time():
+    """Seconds per unit of work over the mean (Σ time / Σ work), clipped to 0.5-2; ones when unmeasured."""
+    from pardem.decomposition.domain import rank_cost_factors
+    assert rank_cost_factors([3.0, 1.0], [100, 100]).tolist() == [1.5, 0.5]
+    # equal time for twice the work: the second rank is the faster one
+    assert rank_cost_factors([2.0, 2.0], [100, 200]).tolist() == [1.5, 0.75]   # mean: 4 s / 300
+    assert rank_cost_factors([10.0, 0.1], [1, 1]) == pytest.approx([2 * 10 / 10.1, 0.5])   # 0.05 -> 0.5
+    assert rank_cost_factors([0.0, 0.0], [5, 7]).tolist() == [1.0, 1.0]
+    assert rank_cost_factors([float("nan"), 1.0], [5, 7]).tolist() == [1.0, 1.0]
 
 
 def test_load_record_weights_by_steps():

@@ -34,6 +34,7 @@ import numpy as np
 from mpi4py import MPI
 from numba import njit
 
+from pardem.config import BALANCE_BY
 from pardem.engine import MAX_MEMBERS, SceneError
 from pardem.exact_sum import exact_sum_local, fsum_expansions, fsum_gathered
 
@@ -145,6 +146,23 @@ def balanced_cuts(counts, edges, parts: int, min_width: float):
 
 
 REBALANCE_ABOVE = 1.1      # max/mean owned bodies that triggers a rebalance at a rebuild
+TIME_REBALANCE_ABOVE = 1.05   # balance_by = "time": max/mean compute time of the interval that triggers one
+COST_FACTOR_RANGE = (0.5, 2.0)  # a rank's seconds per unit of work over the mean, clipped to this range
+TIME_WEIGHT_SCALE = 16        # integer body weights: round(work weight x cost factor x this)
+
+
+def rank_cost_factors(compute_s, work) -> np.ndarray:
+    """Each rank's measured compute time per unit of work over the run-wide mean
+    (Σ time / Σ work), clipped to :data:`COST_FACTOR_RANGE`; all ones when nothing was measured.
+
+    ``compute_s``: each rank's compute time over the same interval (s); ``work``: its load
+    (bodies + pairs). A rank on a core running at 2/3 the speed of the others gets about 1.5."""
+    c = np.asarray(compute_s, float)
+    w = np.maximum(np.asarray(work, float), 1.0)
+    total = c.sum()
+    if not np.all(np.isfinite(c)) or total <= 0.0:
+        return np.ones(len(c))
+    return np.clip((c / w) / (total / w.sum()), *COST_FACTOR_RANGE)
 
 
 def body_pair_ends(sim) -> np.ndarray:
@@ -207,7 +225,12 @@ class MPIDomain:
     the busiest rank's load exceeds ``REBALANCE_ABOVE`` × the mean, and when the domain is
     configured (new scene, restored checkpoint); 0 = off. ``balance_by``: the load the cuts
     equalise, ``"work"`` (owned bodies + listed pairs: each body weighs 1 plus half of its
-    listed pairs; a dense bed under a dilute rainfall costs more per body) or ``"bodies"``.
+    listed pairs; a dense bed under a dilute rainfall costs more per body), ``"bodies"``, or
+    ``"time"`` (LAMMPS ``weight time``: the work weights of each rank scaled by its measured
+    compute time per unit of work since the previous rebuild, so a slower core gets less; it
+    also rebalances at any rebuild where the slowest rank's compute time exceeds
+    ``TIME_REBALANCE_ABOVE`` x the mean). The cuts never change the trajectory (rank
+    invariance), only where each body is computed, so time balancing keeps runs reproducible.
     """
 
     def __init__(self, comm=None, grid=None, balance_every=10, balance_by="work"):
@@ -216,8 +239,8 @@ class MPIDomain:
         self.size = self.comm.Get_size()
         self.requested_grid = None if grid is None else tuple(int(g) for g in grid)
         self.balance_every = int(balance_every)
-        if balance_by not in ("work", "bodies"):
-            raise ValueError(f"balance_by must be 'work' or 'bodies', got {balance_by!r}")
+        if balance_by not in BALANCE_BY:
+            raise ValueError(f"balance_by must be one of {', '.join(map(repr, BALANCE_BY))}, got {balance_by!r}")
         self.balance_by = balance_by
         self.migrations = 0
         self.balances = 0
@@ -226,6 +249,8 @@ class MPIDomain:
         self.load = LoadRecord()
         self.send_idx = [np.zeros(0, np.int64)] * self.size
         self.recv_counts = [0] * self.size
+        self.cost_factors = np.ones(self.size)   # balance_by = "time": see rank_cost_factors
+        self._busy_mark = self._comm_mark = 0.0
 
     # ------------------------------------------------------------ geometry
     def configure(self, sim, halo: float):
@@ -246,6 +271,7 @@ class MPIDomain:
             self.grid = choose_grid(lengths, self.size, halo, sim.periodic)
         self.cuts = [np.linspace(sim.box_lo[a], sim.box_hi[a], self.grid[a] + 1) for a in range(3)]
         self.coords = np.unravel_index(self.rank, self.grid)
+        self._busy_mark, self._comm_mark = sim.busy_time_s(), self.comm_time_s
         if self.balance_every > 0:
             # every rank holds every body here (a new scene or a restored checkpoint): cut at equal
             # counts now rather than at the first rebuild, which a quasi-static stage may reach only
@@ -271,12 +297,18 @@ class MPIDomain:
     def before_rebuild(self, sim):
         self.halo = sim.ghost_layer()
         self._rebuilds += 1
-        counts = self._gather_load(sim)          # the work of the interval that ends here
+        counts = self._gather_load(sim, self.interval_compute_s(sim))   # the interval that ends here
         if self.balance_every > 0:
             due = (self._rebuilds - 1) % self.balance_every == 0
-            load = [b + p if self.balance_by == "work" else b for b, p in counts]
-            # also whenever the load drifted out of balance (a settling fill, a compacting bed)
-            if due or max(load) > REBALANCE_ABOVE * (sum(load) / len(load)):
+            if self.balance_by == "time":
+                times = [c for _, _, c in counts]
+                self.cost_factors = rank_cost_factors(times, [2 * b + 2 * p for b, p, _ in counts])
+                skewed = max(times) > TIME_REBALANCE_ABOVE * (sum(times) / len(times))
+            else:
+                load = [b + p if self.balance_by == "work" else b for b, p, _ in counts]
+                # also whenever the load drifted out of balance (a settling fill, a compacting bed)
+                skewed = max(load) > REBALANCE_ABOVE * (sum(load) / len(load))
+            if due or skewed:
                 self.balance(sim)
         for a in range(3):
             if self.grid[a] > 1 and np.min(np.diff(self.cuts[a])) < self.halo * (1 - 1e-12):
@@ -286,10 +318,15 @@ class MPIDomain:
 
     def balance(self, sim):
         """Move the cut planes of every split axis to equal loads (shift method): body counts, or
-        with ``balance_by = "work"`` each body weighted by 2 + its listed pair ends (integers, so
-        every rank computes the same planes)."""
+        with ``balance_by = "work"`` each body weighted by 2 + its listed pair ends, with ``"time"``
+        that weight times this rank's cost factor (:func:`rank_cost_factors`) in 1/16 units
+        (integers, so every rank computes the same planes)."""
         n = sim.n_bodies
-        weight = body_pair_ends(sim) + 2 if self.balance_by == "work" else None
+        weight = None
+        if self.balance_by == "work":
+            weight = body_pair_ends(sim) + 2
+        elif self.balance_by == "time":
+            weight = np.rint((body_pair_ends(sim) + 2) * (self.cost_factors[self.rank] * TIME_WEIGHT_SCALE))
         for a in range(3):
             parts = self.grid[a]
             if parts == 1:
@@ -438,12 +475,22 @@ class MPIDomain:
     def work_per_rank(self, sim) -> list:
         return self.comm.allgather(sim.n_bodies)
 
-    def _gather_load(self, sim) -> list:
-        """(owned bodies, listed pairs) of every rank, added to :attr:`load` (one allgather)."""
+    def interval_compute_s(self, sim) -> float:
+        """This rank's compute time (s) since the previous call (or since :meth:`configure`): time
+        inside ``step()`` less time inside MPI calls."""
+        busy, comm = sim.busy_time_s(), self.comm_time_s
+        out = (busy - self._busy_mark) - (comm - self._comm_mark)
+        self._busy_mark, self._comm_mark = busy, comm
+        return max(out, 0.0)
+
+    def _gather_load(self, sim, compute_s: float = 0.0) -> list:
+        """(owned bodies, listed pairs, ``compute_s``) of every rank; bodies and pairs are added to
+        :attr:`load` (one allgather)."""
         t0 = time.perf_counter()
-        counts = self.comm.allgather((int(sim.n_bodies), int(sim.verlet.n) if sim.verlet is not None else 0))
+        counts = self.comm.allgather((int(sim.n_bodies), int(sim.verlet.n) if sim.verlet is not None else 0,
+                                      float(compute_s)))
         self.comm_time_s += time.perf_counter() - t0
-        self.load.add(sim.step_count, counts)
+        self.load.add(sim.step_count, [(b, p) for b, p, _ in counts])
         return counts
 
     def load_report(self, sim) -> dict:
