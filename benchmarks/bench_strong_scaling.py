@@ -173,7 +173,8 @@ def worker_interleaved(a):
         out = dict(steps=a.steps, chunk=a.chunk, wall_s={str(k): sum(v) for k, v in times.items()},
                    speedup=sum(times[1]) / sum(times[2]), chunk_speedups=ratios,
                    rebuilds={"1": one.rebuilds, "2": par.rebuilds}, per_rank=allp,
-                   n=sum(p["n"] for p in allp), top_force_identical=same)
+                   n=sum(p["n"] for p in allp), top_force_identical=same,
+                   chunk_s={str(k): v for k, v in times.items()})
         if timed is not None:
             out["speedup_time_balanced"] = sum(times[1]) / sum(times["2t"])
         print("RESULT " + json.dumps(out), flush=True)

@@ -20,7 +20,7 @@ Layout (units SI; see README "Scene files")::
     [run]         steps | until, log_interval
     [decomposition]  grid (processor grid, default automatic), balance_every (rebuilds; 0 = off),
                      balance_by ("work" = bodies + listed pairs, "bodies", or "time" = work
-                     weighted by each rank's measured compute time per unit of work)
+                     split by each rank's measured speed: compute time per unit of work)
     [output]      checkpoint_interval (steps), checkpoint_minutes, snapshot_interval (steps), contacts
     [scaling]     reference_radius, radius, adhesion_exponent, scale_stiffness (pardem.scaling)
 """
@@ -322,7 +322,7 @@ def validate(raw: dict) -> dict:
         raise ConfigError("decomposition.balance_every: must be >= 0 (0 switches load balancing off)")
     if cfg["decomposition"]["balance_by"] not in BALANCE_BY:
         raise ConfigError(f"decomposition.balance_by: must be 'work' (bodies + listed pairs), 'bodies' or "
-                          f"'time' (work weighted by measured compute time), got {cfg['decomposition']['balance_by']!r}")
+                          f"'time' (work split by measured speed), got {cfg['decomposition']['balance_by']!r}")
     cfg["output"] = _check_table(raw.get("output", {}), OUTPUT, "output")
     _positive(cfg["output"]["checkpoint_interval"], "output.checkpoint_interval", allow_zero=True)
     _positive(cfg["output"]["checkpoint_minutes"], "output.checkpoint_minutes", allow_zero=True)

@@ -73,6 +73,16 @@ def test_balanced_cuts_equal_shares_and_min_width():
     assert max(shares) <= 1.05 * np.mean(shares[:3]) and np.diff(cuts).min() >= 0.1 - 1e-12
 
 
+def test_balanced_cuts_in_shares_of_slab_speed():
+    """``shares`` (balance_by = "time"): slab k gets shares[k] / sum of the load."""
+    from pardem.decomposition.domain import balanced_cuts
+    edges = np.linspace(0, 4, 401)
+    counts = np.full(400, 6, np.int64)      # uniform load
+    cuts = balanced_cuts(counts, edges, 3, 0.1, shares=[2.0, 1.0, 1.0])
+    assert cuts == pytest.approx([0, 2, 3, 4])
+    assert balanced_cuts(counts, edges, 2, 1.5, shares=[9.0, 1.0]) == pytest.approx([0, 2.5, 4])  # min width
+
+
 def test_box_distance_periodic():
     from pardem.decomposition.domain import box_distance
     pts = np.array([[0.05, 0.5, 0.5], [0.5, 0.5, 0.5], [0.95, 0.5, 0.5]])
@@ -110,7 +120,7 @@ def _invariance(n_bodies, steps, domain=None):
 @pytest.mark.mpi(n=2, timeout=600)
 def test_rank_invariance_2_ranks_with_time_balancing():
     """Time-weighted balancing (balance_by = "time") with rank 1 measured 3 x slower than it is:
-    the cuts give rank 1 about a quarter of the work (its cost factor 1.5 against 0.5), and the
+    the cuts give rank 1 about a quarter of the work (a third of rank 0's speed), and the
     trajectory is still bitwise that of one rank."""
     from mpi4py import MPI
     from pardem.decomposition.domain import MPIDomain

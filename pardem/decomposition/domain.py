@@ -126,17 +126,20 @@ def box_distance(points, lo, hi, box_lo, box_hi, periodic):
     return np.sqrt(d2)
 
 
-def balanced_cuts(counts, edges, parts: int, min_width: float):
-    """Cut planes (parts+1 values) splitting a histogram into equal shares (shift method),
-    each slab at least ``min_width`` wide."""
+def balanced_cuts(counts, edges, parts: int, min_width: float, shares=None):
+    """Cut planes (parts+1 values) splitting a histogram into equal shares (shift method), or into
+    shares proportional to ``shares`` (one positive number per slab: its speed), each slab at
+    least ``min_width`` wide."""
     lo, hi = float(edges[0]), float(edges[-1])
     total = counts.sum()
     cuts = [lo]
     if total == 0:
         return np.linspace(lo, hi, parts + 1)
     cdf = np.concatenate([[0], np.cumsum(counts)]).astype(float)
+    upto = np.arange(parts + 1) / parts if shares is None else \
+        np.concatenate([[0.0], np.cumsum(shares)]) / float(np.sum(shares))
     for k in range(1, parts):
-        target = total * k / parts
+        target = total * upto[k]
         x = float(np.interp(target, cdf, edges))
         x = max(x, cuts[-1] + min_width)
         x = min(x, hi - (parts - k) * min_width)
@@ -148,7 +151,6 @@ def balanced_cuts(counts, edges, parts: int, min_width: float):
 REBALANCE_ABOVE = 1.1      # max/mean owned bodies that triggers a rebalance at a rebuild
 TIME_REBALANCE_ABOVE = 1.05   # balance_by = "time": max/mean compute time of the interval that triggers one
 COST_FACTOR_RANGE = (0.5, 2.0)  # a rank's seconds per unit of work over the mean, clipped to this range
-TIME_WEIGHT_SCALE = 16        # integer body weights: round(work weight x cost factor x this)
 
 
 def rank_cost_factors(compute_s, work) -> np.ndarray:
@@ -226,9 +228,9 @@ class MPIDomain:
     configured (new scene, restored checkpoint); 0 = off. ``balance_by``: the load the cuts
     equalise, ``"work"`` (owned bodies + listed pairs: each body weighs 1 plus half of its
     listed pairs; a dense bed under a dilute rainfall costs more per body), ``"bodies"``, or
-    ``"time"`` (LAMMPS ``weight time``: the work weights of each rank scaled by its measured
-    compute time per unit of work since the previous rebuild, so a slower core gets less; it
-    also rebalances at any rebuild where the slowest rank's compute time exceeds
+    ``"time"`` (like LAMMPS ``weight time``: the work, split in shares proportional to each
+    rank's speed, measured as compute time per unit of work since the previous rebuild, so a
+    slower core gets less; it also rebalances at any rebuild where the slowest rank's compute time exceeds
     ``TIME_REBALANCE_ABOVE`` x the mean). The cuts never change the trajectory (rank
     invariance), only where each body is computed, so time balancing keeps runs reproducible.
     """
@@ -318,15 +320,14 @@ class MPIDomain:
 
     def balance(self, sim):
         """Move the cut planes of every split axis to equal loads (shift method): body counts, or
-        with ``balance_by = "work"`` each body weighted by 2 + its listed pair ends, with ``"time"``
-        that weight times this rank's cost factor (:func:`rank_cost_factors`) in 1/16 units
-        (integers, so every rank computes the same planes)."""
+        with ``balance_by = "work"`` each body weighted by 2 + its listed pair ends (integers, so
+        every rank computes the same planes). With ``"time"`` the same work is split in shares
+        proportional to each slab's speed, the mean over its ranks of 1 / cost factor
+        (:func:`rank_cost_factors`): a slab of cores at half the speed gets half the work, in one
+        step rather than by repeated corrections."""
         n = sim.n_bodies
-        weight = None
-        if self.balance_by == "work":
-            weight = body_pair_ends(sim) + 2
-        elif self.balance_by == "time":
-            weight = np.rint((body_pair_ends(sim) + 2) * (self.cost_factors[self.rank] * TIME_WEIGHT_SCALE))
+        weight = body_pair_ends(sim) + 2 if self.balance_by in ("work", "time") else None
+        speed = 1.0 / np.asarray(self.cost_factors, float).reshape(self.grid)
         for a in range(3):
             parts = self.grid[a]
             if parts == 1:
@@ -339,7 +340,10 @@ class MPIDomain:
             t0 = time.perf_counter()
             self.comm.Allreduce(local, counts, op=MPI.SUM)
             self.comm_time_s += time.perf_counter() - t0
-            self.cuts[a] = balanced_cuts(counts, edges, parts, self.halo)
+            shares = None
+            if self.balance_by == "time":
+                shares = np.moveaxis(speed, a, 0).reshape(parts, -1).mean(axis=1)
+            self.cuts[a] = balanced_cuts(counts, edges, parts, self.halo, shares)
         self.balances += 1
 
     # ---------------------------------------------------------- migration
