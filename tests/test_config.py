@@ -81,6 +81,14 @@ def test_out_of_range(path, value, fragment):
     _refused(raw, fragment)
 
 
+def test_balance_by_choices():
+    raw = _raw()
+    raw["decomposition"] = {"balance_by": "time"}
+    assert config.validate(raw)["decomposition"]["balance_by"] == "time"
+    raw["decomposition"] = {"balance_by": "speed"}
+    _refused(raw, "decomposition.balance_by", "'time'", "'speed'")
+
+
 def test_wrong_type():
     raw = _raw()
     raw["contacts"][0]["k1"] = "stiff"

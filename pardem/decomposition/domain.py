@@ -230,8 +230,8 @@ class MPIDomain:
     listed pairs; a dense bed under a dilute rainfall costs more per body), ``"bodies"``, or
     ``"time"`` (like LAMMPS ``weight time``: the work, split in shares proportional to each
     rank's speed, measured as compute time per unit of work since the previous rebuild, so a
-    slower core gets less; it also rebalances at any rebuild where the slowest rank's compute time exceeds
-    ``TIME_REBALANCE_ABOVE`` x the mean). The cuts never change the trajectory (rank
+    slower core gets less; it also rebalances at any rebuild where the slowest rank's compute
+    time exceeds ``TIME_REBALANCE_ABOVE`` x the mean). The cuts never change the trajectory (rank
     invariance), only where each body is computed, so time balancing keeps runs reproducible.
     """
 
