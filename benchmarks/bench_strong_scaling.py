@@ -21,8 +21,8 @@ them in alternating chunks (:func:`worker_interleaved`), which is steadier on a 
 drifts.
 
 ``--time-balance`` (with ``--interleaved``): a third configuration in the same rotation, the 2-rank
-run with ``balance_by = "time"`` (cuts weighted by each rank's measured compute time per unit of
-work, re-placed at rebuilds), beside the default work balancing.
+run with ``balance_by = "time"`` (the work split in shares of each rank's measured speed, compute
+time per unit of work; cuts re-placed at rebuilds), beside the default work balancing.
 
 ``--rebuild-cost``: the wall time and page faults of neighbour rebuilds on 1 and 2 ranks under three
 malloc settings (:data:`REBUILD_SETTINGS`: pardem's, pardem/allocator.py; the 128 KiB threshold it
