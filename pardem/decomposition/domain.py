@@ -5,8 +5,9 @@ planes of every split axis can move (shift load balancing). A rank owns the
 bodies whose centre of mass lies in its subdomain. At a rebuild:
 
 1. (every ``balance_every`` rebuilds) the cut planes move so each slab holds an
-   equal share of the bodies (histogram reduced over ranks, integer counts,
-   so every rank computes the same planes);
+   equal share of the bodies or work, or with ``balance_by = "time"`` a share in
+   proportion to its measured speed (histogram reduced over ranks, integer
+   counts, so every rank computes the same planes);
 2. bodies whose centre left the subdomain migrate to their new owner, whole
    (all member spheres, their wall-contact history) together with every
    pair-history row that involves them;
@@ -302,12 +303,13 @@ class MPIDomain:
         counts = self._gather_load(sim, self.interval_compute_s(sim))   # the interval that ends here
         if self.balance_every > 0:
             due = (self._rebuilds - 1) % self.balance_every == 0
+            work = [b + p for b, p, _ in counts]
             if self.balance_by == "time":
                 times = [c for _, _, c in counts]
-                self.cost_factors = rank_cost_factors(times, [2 * b + 2 * p for b, p, _ in counts])
+                self.cost_factors = rank_cost_factors(times, work)
                 skewed = max(times) > TIME_REBALANCE_ABOVE * (sum(times) / len(times))
             else:
-                load = [b + p if self.balance_by == "work" else b for b, p, _ in counts]
+                load = work if self.balance_by == "work" else [b for b, _, _ in counts]
                 # also whenever the load drifted out of balance (a settling fill, a compacting bed)
                 skewed = max(load) > REBALANCE_ABOVE * (sum(load) / len(load))
             if due or skewed:
@@ -327,7 +329,7 @@ class MPIDomain:
         step rather than by repeated corrections."""
         n = sim.n_bodies
         weight = body_pair_ends(sim) + 2 if self.balance_by in ("work", "time") else None
-        speed = 1.0 / np.asarray(self.cost_factors, float).reshape(self.grid)
+        speed = 1.0 / np.asarray(self.cost_factors, float).reshape(self.grid) if self.balance_by == "time" else None
         for a in range(3):
             parts = self.grid[a]
             if parts == 1:
@@ -340,9 +342,7 @@ class MPIDomain:
             t0 = time.perf_counter()
             self.comm.Allreduce(local, counts, op=MPI.SUM)
             self.comm_time_s += time.perf_counter() - t0
-            shares = None
-            if self.balance_by == "time":
-                shares = np.moveaxis(speed, a, 0).reshape(parts, -1).mean(axis=1)
+            shares = None if speed is None else np.moveaxis(speed, a, 0).reshape(parts, -1).mean(axis=1)
             self.cuts[a] = balanced_cuts(counts, edges, parts, self.halo, shares)
         self.balances += 1
 
