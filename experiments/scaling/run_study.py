@@ -1,4 +1,4 @@
-"""Coarse-graining verification study (SPEC §6.2, issue 7): sizes x scaling rules against the reference.
+"""Coarse-graining verification study (docs/physics.md §6.2, issue 7): sizes x scaling rules against the reference.
 
 For one material case (cohesionless, constant adhesion, load-dependent adhesion) this runs the
 periodic-cuboid uniaxial protocol of experiments/scaling/reference.toml at the reference radius

@@ -1,4 +1,4 @@
-"""Critical orifice of a cohesive silo by bisection over runs, and a Jenike-style estimate (SPEC §6.3).
+"""Critical orifice of a cohesive silo by bisection over runs, and a Jenike-style estimate (docs/physics.md §6.3).
 
     python experiments/silo/arching_bisection.py --lo 4 --hi 16 --runs 3 \\
         [--preset experiments/silo/cohesive_limestone.toml] [--out runs/silo_cohesive] \\

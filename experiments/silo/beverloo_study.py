@@ -1,4 +1,4 @@
-"""Beverloo validation of the flat-bottomed silo (SPEC §6.3, issue 10).
+"""Beverloo validation of the flat-bottomed silo (docs/physics.md §6.3, issue 10).
 
 Runs ``experiments/silo/beverloo.toml`` for several orifices (or reads runs that finished), fits the
 steady flow rate from the linear part of the discharged mass against time, compares it with

@@ -1,4 +1,4 @@
-"""Critical time step of a dense packing by bisection (SPEC §3, issue 11).
+"""Critical time step of a dense packing by bisection (docs/physics.md §3, issue 11).
 
 Settles a dense bed of EEPA paired spheres (or spheres) under gravity in a box periodic in x and y
 (k1 = 1 kN/m, k2 = 3.5 kN/m, f0 = −0.5 mN, μ = 0.5, e = 0.4, ρ = 2500 kg/m³, d = 1 mm), then, from
@@ -11,7 +11,7 @@ engine's √(m_min/k_max) with k_max = k2. The result is compared with
 * the dense-packing estimate with rotation, 0.221 √(m/k_max) (one published value).
 
 Two limits are bisected: the largest Δt the engine's check accepts for ``--steps`` steps, and the
-largest Δt after which the bed is still at rest (KE/PE below ``--quiet``, the SPEC §5 settle
+largest Δt after which the bed is still at rest (KE/PE below ``--quiet``, the docs/physics.md §5 settle
 criterion). Above the second the integrator pumps energy into the bed (it "boils") while the
 engine's check still passes; both limits are bounds from above (slower growth needs more steps).
 
@@ -143,7 +143,7 @@ def main(argv=None):
     ap.add_argument("--shapes", default="paired,sphere")
     ap.add_argument("--iterations", type=int, default=7)
     ap.add_argument("--quiet", type=float, default=1e-5,
-                    help="KE/PE a bed at rest stays below (the settle criterion of SPEC §5)")
+                    help="KE/PE a bed at rest stays below (the settle criterion of docs/physics.md §5)")
     ap.add_argument("--probe", default="0.1,0.3,0.5,0.7,1.0", help="fractions always tried besides the bisection")
     ap.add_argument("--out", default=str(ROOT / "runs" / "stability" / "critical_dt"))
     args = ap.parse_args(argv)

@@ -1,4 +1,4 @@
-"""Contact-stiffness sweep on the uniaxial tester (SPEC §6.1, issue 11): what does a softer contact buy
+"""Contact-stiffness sweep on the uniaxial tester (docs/physics.md §6.1, issue 11): what does a softer contact buy
 and what does it cost?
 
 Reduced sample: tests/data/uniaxial_tiny.toml (250 paired spheres, 8 mm mould), one consolidation

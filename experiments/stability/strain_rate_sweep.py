@@ -1,4 +1,4 @@
-"""Strain-rate sweep on the uniaxial tester (SPEC §3 and §6.1, issue 11): where does loading stop
+"""Strain-rate sweep on the uniaxial tester (docs/physics.md §3 and §6.1, issue 11): where does loading stop
 being quasi-static?
 
 Reduced sample: tests/data/uniaxial_tiny.toml (250 paired spheres, 8 mm mould), one consolidation

@@ -1,4 +1,4 @@
-"""Time-step sweep on the uniaxial tester (SPEC §3, issue 11): where does Δt stop being safe?
+"""Time-step sweep on the uniaxial tester (docs/physics.md §3, issue 11): where does Δt stop being safe?
 
 Runs a reduced uniaxial sample (tests/data/uniaxial_tiny.toml: 250 paired spheres, 8 mm mould, one
 consolidation level) at Δt = f·T_c for each fraction f, each with a fresh fill, then goes on past the
