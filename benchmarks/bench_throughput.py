@@ -5,7 +5,7 @@ Not a test (never timed under pytest). Usage::
 
     python benchmarks/bench_throughput.py [--steps 2000] [--repeat 3] [--quick]
 
-The scene mirrors /work/shared/benchmarks/lammps (in.settle + in.compress):
+The scene mirrors the LAMMPS decks benchmarks/lammps/in.settle + in.compress:
 polydisperse spheres (diameter U[0.9, 1.1], density 1) in a box periodic in x
 and y, floor plane at z = 0, a top plane (normal -z) moving down at 0.5,
 gravity (0, 0, -1), linear spring-dashpot kn = 2e5, kt = 2/7 kn, mu = 0.5,

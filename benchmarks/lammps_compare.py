@@ -8,8 +8,8 @@ Not a test. Usage (from the repository root)::
 
 Needs the ``lmp`` command (Debian/Ubuntu: ``apt-get install -y lammps``, which
 brings ``lmp`` built against Open MPI with the GRANULAR package); the script
-installs nothing. It copies /work/shared/benchmarks/lammps/in.settle and
-in.compress (``--decks``) into benchmarks/.cache/lammps/, runs in.settle once
+installs nothing. It copies the project's decks benchmarks/lammps/in.settle and
+in.compress (``--decks``, a folder) into benchmarks/.cache/lammps/, runs in.settle once
 there (2 ranks) to make ``data.bed`` (cached), then alternates, ``--repeat``
 times per rank count:
 
@@ -66,7 +66,7 @@ from pardem.insertion import morton_order  # noqa: E402
 
 CACHE = os.path.join(HERE, ".cache", "lammps")
 RESULTS = os.path.join(HERE, "results")
-DECKS = "/work/shared/benchmarks/lammps"
+DECKS = os.path.join(HERE, "lammps")          # in.settle, in.compress
 MPI_ENV = {"OMPI_ALLOW_RUN_AS_ROOT": "1", "OMPI_ALLOW_RUN_AS_ROOT_CONFIRM": "1"}
 
 
@@ -339,7 +339,7 @@ def main(argv=None):
     p.add_argument("--eepa", action="store_true", help="also run pardem with EEPA and report EEPA/linear")
     p.add_argument("--order", choices=("morton", "lammps"), default="morton")
     p.add_argument("--no-lammps", action="store_true", help="pardem only (data.bed must be cached)")
-    p.add_argument("--decks", default=DECKS)
+    p.add_argument("--decks", default=DECKS, help="folder holding in.settle and in.compress (default: benchmarks/lammps)")
     p.add_argument("--json", default=os.path.join(RESULTS, "lammps_compare.json"))
     p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--mpi", action="store_true", help=argparse.SUPPRESS)
