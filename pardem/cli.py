@@ -43,6 +43,12 @@ def _args_run(p):
                         "uniaxial and silo presets: the --out directory, whose unfinished parts continue")
 
 
+def format_flow_row(r: dict) -> str:
+    """One flow-function level as printed by ``pardem run PRESET`` and ``pardem collect``."""
+    return (f"sigma1 = {r['sigma1_kPa']:.1f} kPa  sigma_u = {r['sigma_u_kPa']:.2f} kPa  "
+            f"ff_c = {r['flow_index_ffc']:.2f} ({r['flow_class']})")
+
+
 def _user_error(exc, comm) -> int:
     if comm.rank == 0:
         import sys
@@ -73,7 +79,7 @@ def _cmd_run(args):
                 ff = result.get("flow_function")
                 if ff is not None:
                     for r in ff:
-                        print(f"pardem: sigma1 = {r['sigma1_kPa']:.1f} kPa  sigma_u = {r['sigma_u_kPa']:.2f} kPa")
+                        print(f"pardem: {format_flow_row(r)}")
                 print(f"pardem: uniaxial run done; results in {args.out}")
             ff = result.get("flow_function")
             return 1 if ff is not None and len(ff) == 0 else 0     # no level finished: the run failed
@@ -187,7 +193,7 @@ def _cmd_collect(args):
     except ValueError as exc:                  # ConfigError: a bad --measured file, nothing written
         return _user_error(exc, SerialComm())
     for r in out["flow_function"]:
-        print(f"sigma1 = {r['sigma1_kPa']:.1f} kPa  sigma_u = {r['sigma_u_kPa']:.2f} kPa")
+        print(format_flow_row(r))
     if out["missing_levels"]:
         import sys
         print(f"pardem: error: levels {out['missing_levels']} have no result (failed or not run); "

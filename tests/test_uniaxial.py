@@ -1,5 +1,6 @@
 """Uniaxial tester protocol (SPEC §6.1) on a tiny preset: stages, flow function, plots, bad input."""
 import json
+import math
 import subprocess
 import sys
 import tomllib
@@ -8,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from pardem.config import ConfigError
-from pardem.protocols.uniaxial import expand
+from pardem.protocols.uniaxial import FLOW_CLASSES, expand, flow_class, flow_index
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ROOT / "tests" / "data" / "uniaxial_tiny.toml"
@@ -49,6 +50,21 @@ def test_flow_function_results_and_plots(tiny_run):
                  "unconfined_coordination", "normalised_strength"):
         assert (out / "plots" / f"{name}.png").stat().st_size > 5000
     assert "[confined_0]" in r.stdout and "steps/s" in r.stdout and "ETA" in r.stdout
+    # Jenike's flow index per level, in the summary, the CSV and the printed lines
+    for row in ff:
+        assert row["flow_index_ffc"] == pytest.approx(row["sigma1_kPa"] / row["sigma_u_kPa"])
+        assert row["flow_class"] in {name for _, name in FLOW_CLASSES}
+        assert f"ff_c = {row['flow_index_ffc']:.2f} ({row['flow_class']})" in r.stdout
+    assert "flow_index_ffc,flow_class" in (out / "flow_function.csv").read_text().splitlines()[0]
+
+
+def test_flow_index_classes():
+    """ff_c = σ1/σ_u and Jenike's classes, bounds 1, 2, 4, 10 (docs/physics.md §6.1)."""
+    assert flow_index(30.0, 10.0) == 3.0 and flow_index(5.0, 0.0) == math.inf
+    cases = {0.5: "not flowing", 1.0: "very cohesive", 1.99: "very cohesive", 2.0: "cohesive",
+             3.9: "cohesive", 4.0: "easy-flowing", 9.9: "easy-flowing", 10.0: "free-flowing",
+             math.inf: "free-flowing"}
+    assert {f: flow_class(f) for f in cases} == cases
 
 
 def test_levels_as_separate_jobs_and_collect(tiny_run, tmp_path):

@@ -516,6 +516,33 @@ def _level_result_unstable(k, level, results, recorder, out_dir, sim) -> dict:
     return result
 
 
+# Jenike's classification of a flow function by its flow index ff_c = σ1/σ_u: upper bound of each
+# class (docs/physics.md §6.1); the lines ff_c = 1, 2, 4, 10 of the flow-function chart separate them.
+FLOW_CLASSES = ((1.0, "not flowing"), (2.0, "very cohesive"), (4.0, "cohesive"), (10.0, "easy-flowing"),
+                (math.inf, "free-flowing"))
+
+
+def flow_index(sigma1_kpa: float, sigma_u_kpa: float) -> float:
+    """Jenike's flow index ff_c = σ1/σ_u (-); infinite for a sample without strength."""
+    return sigma1_kpa / sigma_u_kpa if sigma_u_kpa > 0 else math.inf
+
+
+def flow_class(ffc: float) -> str:
+    """Jenike's flowability class of a flow index (:data:`FLOW_CLASSES`)."""
+    return next(name for bound, name in FLOW_CLASSES if ffc < bound or bound == math.inf)
+
+
+def _is_uniaxial_run(run_dir: str) -> bool:
+    """True when ``run_dir`` was written by a uniaxial preset (its fill or its resolved config)."""
+    if os.path.exists(os.path.join(run_dir, "fill.json")):
+        return True
+    try:
+        with open(os.path.join(run_dir, "config.resolved.toml")) as fh:
+            return "\n[uniaxial]\n" in "\n" + fh.read()
+    except OSError:
+        return False
+
+
 def collect(out_dirs, plot=True, measured=None) -> dict:
     """Gather level results (``level_*/result.json``) into the flow function; write CSV, JSON and plots.
 
@@ -539,12 +566,16 @@ def collect(out_dirs, plot=True, measured=None) -> dict:
     levels.sort(key=lambda r: r["sigma1_kPa"])
     ff = [{k: r[k] for k in ("sigma1_kPa", "sigma_u_kPa", "porosity_after_unloading", "coordination_at_peak",
                              "strain_at_peak")} for r in levels]
+    for r in ff:
+        r["flow_index_ffc"] = flow_index(r["sigma1_kPa"], r["sigma_u_kPa"])
+        r["flow_class"] = flow_class(r["flow_index_ffc"])
     out = {"flow_function": ff, "fill_porosity": fill.get("fill_porosity", float("nan")),
            "missing_levels": missing, "levels": levels}
     with open(os.path.join(base, "flow_function.csv"), "w") as fh:
-        fh.write("sigma1_kPa,sigma_u_kPa,porosity_after_unloading,coordination_at_peak,strain_at_peak\n")
+        fh.write("sigma1_kPa,sigma_u_kPa,porosity_after_unloading,coordination_at_peak,strain_at_peak,"
+                 "flow_index_ffc,flow_class\n")
         for r in ff:
-            fh.write(",".join(f"{r[k]:.6g}" for k in r) + "\n")
+            fh.write(",".join(f"{v:.6g}" if isinstance(v, float) else str(v) for v in r.values()) + "\n")
     if plot:
         from pardem.protocols.uniaxial_plots import plot_all
         plot_all(base, out_dirs, levels, measured)

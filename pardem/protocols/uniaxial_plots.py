@@ -27,6 +27,26 @@ def _legend(ax):
         ax.legend(fontsize=7)
 
 
+def draw_flow_classes(ax):
+    """Jenike's lines ff_c = σ1/σ_u = 1, 2, 4, 10 over a flow-function chart, each class named
+    between its lines (pardem.protocols.uniaxial.FLOW_CLASSES); keeps the axes' limits."""
+    from pardem.protocols.uniaxial import FLOW_CLASSES
+    x1, y1 = ax.get_xlim()[1], 1.2 * ax.get_ylim()[1]        # headroom for the labels
+    lo = 0.0
+    for bound, name in FLOW_CLASSES:
+        if np.isfinite(bound):
+            ax.plot([0, x1], [0, x1 / bound], ":", color="0.55", lw=0.8, zorder=0)
+            ax.annotate(f"ff_c = {bound:g}", (min(x1, y1 * bound), min(y1, x1 / bound)), fontsize=6,
+                        color="0.4", ha="right", va="bottom")
+        # the class name on the bisector of its two lines, near the right edge
+        slope = 0.5 * (1 / bound + (1 / lo if lo else 2.0)) if np.isfinite(bound) else 0.5 / lo
+        x = min(0.9 * x1, 0.9 * y1 / slope)
+        ax.text(x, slope * x, name, fontsize=6, color="0.45", ha="center", va="center")
+        lo = bound
+    ax.set_xlim(0, x1)
+    ax.set_ylim(0, y1)
+
+
 def plot_all(base, dirs, levels, measured=None):
     """Write the six standard plots for the runs in ``dirs`` into ``base/plots``."""
     import matplotlib
@@ -103,6 +123,7 @@ def plot_all(base, dirs, levels, measured=None):
     ax.set_title("Flow function")
     ax.set_xlim(left=0)
     ax.set_ylim(bottom=0)
+    draw_flow_classes(ax)
     _legend(ax)
     fig.tight_layout()
     fig.savefig(os.path.join(pdir, "flow_function.png"), dpi=110)
