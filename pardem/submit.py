@@ -264,6 +264,23 @@ class Submitter:
             subprocess.run(["scancel", *self.submitted], capture_output=True)
 
 
+def submit_uniaxial_chain(sub: Submitter, values: dict, n_levels: int, run_dir=None) -> dict:
+    """The uniaxial chain: fill → level array (``afterok``) → collect (``afterany``); returns their ids.
+
+    ``run_dir``: the run directory of all three jobs (also given to the fill); None: the fill's own
+    ``runs/<name>/<fill job id>``."""
+    fill_opts = [f"--export=ALL,PARDEM_RUN_DIR={run_dir}"] if run_dir is not None else []
+    ids = {"fill": sub.submit("fill", render("uniaxial_fill.sbatch", values), fill_opts)}
+    run_dir = run_dir if run_dir is not None else sub.run_root / ids["fill"]
+    export = f"--export=ALL,PARDEM_RUN_DIR={run_dir}"
+    ids["levels"] = sub.submit("levels", render("uniaxial_level.sbatch", values),
+                               [f"--array=0-{n_levels - 1}", f"--dependency=afterok:{ids['fill']}",
+                                "--kill-on-invalid-dep=yes", export])
+    ids["collect"] = sub.submit("collect", render("uniaxial_collect.sbatch", values),
+                                [f"--dependency=afterany:{ids['levels']}", "--kill-on-invalid-dep=yes", export])
+    return ids
+
+
 def submit(workflow, config, profile_path=None, dry_run=False, overrides=(), name=None, sweeps=(), list_file=None,
            out=sys.stdout) -> dict:
     """Check everything, then fill and submit the workflow's scripts; returns {label: job id, ...}."""
@@ -299,14 +316,8 @@ def submit(workflow, config, profile_path=None, dry_run=False, overrides=(), nam
               file=report)
     elif workflow == "uniaxial":
         n = len(info["uniaxial"]["levels_kPa"])
-        ids["fill"] = sub.submit("fill", render("uniaxial_fill.sbatch", values), [])
+        ids = submit_uniaxial_chain(sub, values, n)
         run_dir = run_root / ids["fill"]
-        export = f"--export=ALL,PARDEM_RUN_DIR={run_dir}"
-        ids["levels"] = sub.submit("levels", render("uniaxial_level.sbatch", values),
-                                   [f"--array=0-{n - 1}", f"--dependency=afterok:{ids['fill']}",
-                                    "--kill-on-invalid-dep=yes", export])
-        ids["collect"] = sub.submit("collect", render("uniaxial_collect.sbatch", values),
-                                    [f"--dependency=afterany:{ids['levels']}", "--kill-on-invalid-dep=yes", export])
         print(f"pardem: submitted uniaxial flow function: fill {ids['fill']}, levels {ids['levels']} "
               f"(array 0-{n - 1}), collect {ids['collect']}; results in {run_dir}", file=report)
     else:
