@@ -265,6 +265,16 @@ def _cmd_submit(args):
     return 0
 
 
+def _args_calibrate(p):
+    from pardem.calibrate import add_arguments
+    add_arguments(p)
+
+
+def _cmd_calibrate(args):
+    from pardem.calibrate import main
+    return main(args)
+
+
 # name -> (handler, one-line help, add_arguments or None)
 COMMANDS = {
     "info": (_cmd_info, "print versions, MPI library, parallel HDF5 status, ranks", _args_info),
@@ -273,6 +283,8 @@ COMMANDS = {
     "collect": (_cmd_collect, "gather uniaxial levels run as separate jobs into one flow function", _args_collect),
     "curve": (_cmd_curve, "drive one contact through an overlap history (calibration)", _args_curve),
     "inspect": (_cmd_inspect, "list the snapshots, series and attributes of a snapshot file", _args_inspect),
+    "calibrate": (_cmd_calibrate, "fit contact parameters of a uniaxial preset to a measured flow function",
+                  _args_calibrate),
     "submit": (_cmd_submit, "submit a workflow (uniaxial, scaling, run) to Slurm from a site profile", _args_submit),
 }
 
