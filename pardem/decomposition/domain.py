@@ -29,6 +29,7 @@ summation (:mod:`pardem.exact_sum`).
 from __future__ import annotations
 
 import math
+import pickle
 import time
 
 import numpy as np
@@ -36,6 +37,7 @@ from mpi4py import MPI
 from numba import njit
 
 from pardem.config import BALANCE_BY
+from pardem.decomposition.counters import BALANCE, GHOST_BUILD, MIGRATION, REDUCTIONS, REFRESH, CommCounters
 from pardem.engine import MAX_MEMBERS, SceneError
 from pardem.exact_sum import exact_sum_local, fsum_expansions, fsum_gathered
 
@@ -184,6 +186,11 @@ def body_pair_ends(sim) -> np.ndarray:
     return np.bincount(sim.elem_body[: sim.n_elem_owned], weights=elem_ends, minlength=n).astype(np.int64)
 
 
+def _pickled_bytes(objs) -> int:
+    """Bytes of the pickles of the objects that are not None (what a pickled exchange sends)."""
+    return sum(len(pickle.dumps(o, protocol=pickle.HIGHEST_PROTOCOL)) for o in objs if o is not None)
+
+
 class LoadRecord:
     """Step-weighted load balance of a run: at every rebuild the owned bodies and listed pairs of
     each rank (they stay fixed between rebuilds) are weighted by the steps since the previous one.
@@ -249,6 +256,7 @@ class MPIDomain:
         self.balances = 0
         self._rebuilds = 0
         self.comm_time_s = 0.0        # wall time inside MPI calls (communicating and waiting), s
+        self.counters = CommCounters()   # what this rank sends, by phase (counters.py)
         self.load = LoadRecord()
         self.send_idx = [np.zeros(0, np.int64)] * self.size
         self.recv_counts = [0] * self.size
@@ -342,6 +350,7 @@ class MPIDomain:
             t0 = time.perf_counter()
             self.comm.Allreduce(local, counts, op=MPI.SUM)
             self.comm_time_s += time.perf_counter() - t0
+            self.counters.collective(BALANCE, local.nbytes, grows_with_p=False)
             shares = None if speed is None else np.moveaxis(speed, a, 0).reshape(parts, -1).mean(axis=1)
             self.cuts[a] = balanced_cuts(counts, edges, parts, self.halo, shares)
         self.balances += 1
@@ -368,6 +377,8 @@ class MPIDomain:
         t0 = time.perf_counter()
         recv = self.comm.alltoall(sends)
         self.comm_time_s += time.perf_counter() - t0
+        self.counters.collective(MIGRATION, _pickled_bytes(sends), grows_with_p=True,
+                                 messages=sum(p is not None for p in sends))
         moved = int(leaving.sum())
         if moved:
             sim.keep_owned(~leaving)
@@ -381,6 +392,7 @@ class MPIDomain:
         t0 = time.perf_counter()
         self.migrations += self.comm.allreduce(moved, op=MPI.SUM)
         self.comm_time_s += time.perf_counter() - t0
+        self.counters.collective(MIGRATION, 8, grows_with_p=False)
         if len(parts_i) == 1:
             return key_i, key_j, hist
         ki = np.concatenate(parts_i)
@@ -412,6 +424,8 @@ class MPIDomain:
         t0 = time.perf_counter()
         recv = self.comm.alltoall(sends)
         self.comm_time_s += time.perf_counter() - t0
+        self.counters.collective(GHOST_BUILD, _pickled_bytes(sends), grows_with_p=True,
+                                 messages=sum(p is not None for p in sends))
         self.recv_counts = [0 if p is None else len(p["body_gid"]) for p in recv]
         for p in recv:
             if p is not None:
@@ -423,6 +437,7 @@ class MPIDomain:
         self._send_all = np.concatenate(self.send_idx).astype(np.int64) if self.size else np.zeros(0, np.int64)
         self._sendbuf = np.empty((len(self._send_all), GHOST_STATE_COLUMNS))
         self._recvbuf = np.empty((int(sum(self.recv_counts)), GHOST_STATE_COLUMNS))
+        self._refresh_messages = int(np.count_nonzero(self._send_counts))
 
     def refresh_ghosts(self, sim):
         """Overwrite ghost rows with their owners' current state (one Alltoallv)."""
@@ -433,6 +448,7 @@ class MPIDomain:
         self.comm.Alltoallv([buf, self._send_counts, self._send_displ, MPI.DOUBLE],
                             [rb, self._recv_counts, self._recv_displ, MPI.DOUBLE])
         self.comm_time_s += time.perf_counter() - t0
+        self.counters.collective(REFRESH, buf.nbytes, grows_with_p=True, messages=self._refresh_messages)
         unpack_ghost_state(rb, sim.n_bodies, sim.body_pos, sim.body_vel, sim.body_omega, sim.body_quat)
 
     # ---------------------------------------------------------- reductions
@@ -444,6 +460,7 @@ class MPIDomain:
         else:
             out = self.comm.allreduce(x, op=op)
         self.comm_time_s += time.perf_counter() - t0
+        self.counters.collective(REDUCTIONS, x.nbytes if isinstance(x, np.ndarray) else 8, grows_with_p=False)
         return out
 
     def max(self, x):
@@ -457,7 +474,9 @@ class MPIDomain:
         return self._allreduce(x, MPI.SUM)
 
     def exact_sum(self, values) -> float:
-        return fsum_expansions(self.comm.allgather(exact_sum_local(values)))
+        local = exact_sum_local(values)
+        self.counters.collective(REDUCTIONS, local.nbytes, grows_with_p=True)
+        return fsum_expansions(self.comm.allgather(local))
 
     def exact_sums(self, partials: np.ndarray, counts: np.ndarray) -> np.ndarray:
         """Totals of several quantities whose local expansions are ``partials[k, :counts[k]]`` (one Allgather)."""
@@ -469,14 +488,17 @@ class MPIDomain:
         t0 = time.perf_counter()
         self.comm.Allgather(send, recv)
         self.comm_time_s += time.perf_counter() - t0
+        self.counters.collective(REDUCTIONS, send.nbytes, grows_with_p=True)
         out = np.empty(q)
         fsum_gathered(recv[:, :, :width], recv[:, :, width].astype(np.int64), out, np.empty(self.size * width))
         return out
 
     def allgather(self, obj) -> list:
+        self.counters.collective(REDUCTIONS, _pickled_bytes([obj]), grows_with_p=True)
         return self.comm.allgather(obj)
 
     def work_per_rank(self, sim) -> list:
+        self.counters.collective(REDUCTIONS, 8, grows_with_p=True)
         return self.comm.allgather(sim.n_bodies)
 
     def interval_compute_s(self, sim) -> float:
@@ -494,6 +516,7 @@ class MPIDomain:
         counts = self.comm.allgather((int(sim.n_bodies), int(sim.verlet.n) if sim.verlet is not None else 0,
                                       float(compute_s)))
         self.comm_time_s += time.perf_counter() - t0
+        self.counters.collective(BALANCE, 24, grows_with_p=True)
         self.load.add(sim.step_count, [(b, p) for b, p, _ in counts])
         return counts
 

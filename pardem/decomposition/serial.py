@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from pardem.decomposition.counters import CommCounters
 from pardem.exact_sum import exact_sum_local, fsum_expansions, fsum_gathered
 
 
@@ -19,6 +20,9 @@ class SerialDomain:
     size = 1
     migrations = 0
     comm_time_s = 0.0           # no communication on one rank
+
+    def __init__(self):
+        self.counters = CommCounters()   # stays at zero: nothing is sent
 
     def configure(self, sim, halo: float):
         self.halo = halo
