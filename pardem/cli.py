@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
 
 
 def _args_info(p):
@@ -49,6 +51,72 @@ def format_flow_row(r: dict) -> str:
             f"ff_c = {r['flow_index_ffc']:.2f} ({r['flow_class']})")
 
 
+def check_output_path(path: str, option: str, directory: bool) -> None:
+    """Refuse an output path that cannot be written (ValueError, one line naming ``option``).
+
+    ``directory``: ``path`` is a directory the command creates when missing (with its missing
+    parents), so the nearest existing one must be a writable directory; otherwise ``path`` is
+    a file, whose directory must exist and be writable."""
+    full = os.path.abspath(path)
+    if directory:
+        if os.path.exists(full) and not os.path.isdir(full):
+            raise ValueError(f"{option} {path}: exists and is not a directory")
+        parent = full
+        while not os.path.exists(parent):
+            parent = os.path.dirname(parent)
+        if not os.path.isdir(parent):
+            raise ValueError(f"{option} {path}: {parent} is a file, not a directory")
+    else:
+        if os.path.isdir(full):
+            raise ValueError(f"{option} {path}: is a directory, not a file")
+        parent = os.path.dirname(full)
+        if not os.path.isdir(parent):
+            raise ValueError(f"{option} {path}: the directory {parent} is missing or not a directory")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise ValueError(f"{option} {path}: {parent} is not writable")
+
+
+def check_run_options(args, raw: dict) -> None:
+    """``pardem run`` options that would fail later or run nothing: refused before any work."""
+    check_output_path(args.out, "--out", directory=True)
+    if args.steps is not None and args.steps <= 0:
+        raise ValueError(f"--steps {args.steps}: must be a positive number of steps")
+    if args.until is not None and not (math.isfinite(args.until) and args.until > 0):
+        raise ValueError(f"--until {args.until}: must be a positive, finite simulated time (s)")
+    preset = next((name for name in ("uniaxial", "silo") if name in raw), None)
+    if preset is not None and (args.steps is not None or args.until is not None):
+        option = "--steps" if args.steps is not None else "--until"
+        raise ValueError(f"{option}: not used by a {preset} preset (its stages end on their own "
+                         f"conditions and time budgets in [{preset}]); leave it out")
+
+
+def check_restart_length(args, cfg: dict) -> None:
+    """Refuse a plain-scene restart whose run length the checkpoint has already reached.
+
+    The length is ``--steps``/``--until`` (else ``run.steps``/``run.until``), counted from the
+    start of the run: a restart at or past it would run nothing and report success. A missing
+    or unreadable checkpoint is left to the restart itself to report."""
+    if args.restart is None:
+        return
+    from pardem.io.checkpoint import find_checkpoint
+    ck = find_checkpoint(args.restart)
+    try:
+        with open(os.path.join(ck, "manifest.json")) as fh:
+            manifest = json.load(fh)
+        step, time = int(manifest["step"]), float(manifest["time"])
+    except (TypeError, OSError, ValueError, KeyError):
+        return
+    names, steps, until = ("--steps", "--until"), args.steps, args.until
+    if steps is None and until is None:
+        names, steps, until = ("run.steps", "run.until"), cfg["run"].get("steps"), cfg["run"].get("until")
+    if steps is not None and steps <= step:
+        raise ValueError(f"{names[0]} {steps}: counts from the start of the run, and the checkpoint {ck} "
+                         f"is already at step {step}; give more than {step} steps")
+    if until is not None and until <= time:
+        raise ValueError(f"{names[1]} {until}: the checkpoint {ck} is already at t = {time:.6g} s "
+                         f"(step {step}); give a later time")
+
+
 def _user_error(exc, comm) -> int:
     if comm.rank == 0:
         import sys
@@ -67,6 +135,7 @@ def _cmd_run(args):
     comm = get_comm()
     try:
         raw = config.load_raw(args.config, args.overrides)
+        check_run_options(args, raw)
         if "silo" in raw:
             from pardem.protocols.silo import run_silo
             run_silo(raw, args.out, comm=comm, overwrite=args.overwrite, restart=args.restart)
@@ -84,6 +153,7 @@ def _cmd_run(args):
             ff = result.get("flow_function")
             return 1 if ff is not None and len(ff) == 0 else 0     # no level finished: the run failed
         cfg = config.validate(raw)
+        check_restart_length(args, cfg)
         summary = run_scene(cfg, args.out, steps=args.steps, until=args.until, comm=comm,
                             overwrite=args.overwrite, restart=args.restart)
     except Interrupted:                        # a protocol checkpointed on SIGTERM/SIGUSR1 (message printed)
@@ -142,10 +212,26 @@ def parse_curve_params(model, items):
             values[k] = v if k == "friction_limit" else float(v)
         except ValueError:
             raise ValueError(f"{k}={v}: must be a number") from None
+        if k != "friction_limit" and not math.isfinite(values[k]):
+            raise ValueError(f"{k}={v}: must be a finite number")
     missing = required - set(values)
     if missing:
         raise ValueError(f"{sorted(missing)[0]}: required parameter missing for model {model}")
     return values
+
+
+def parse_waypoints(text: str) -> list[float]:
+    """``--path`` of ``pardem curve``: comma-separated finite overlaps (m)."""
+    out = []
+    for word in text.split(","):
+        try:
+            value = float(word)
+        except ValueError:
+            value = math.nan
+        if not math.isfinite(value):
+            raise ValueError(f"--path {text}: waypoints must be finite numbers (m), got {word.strip()!r}")
+        out.append(value)
+    return out
 
 
 def curve_row(model, v):
@@ -168,8 +254,13 @@ def _cmd_curve(args):
     try:
         values = parse_curve_params(args.model, args.params)
         row = curve_row(args.model, values)
-        waypoints = [float(x) for x in args.path.split(",")]
+        waypoints = parse_waypoints(args.path)
+        if args.points < 1:
+            raise ValueError(f"--points {args.points}: must be at least 1 sample per segment")
         path = overlap_path(waypoints, args.points)
+        check_output_path(args.out, "--out", directory=False)
+        if args.plot:
+            check_output_path(args.plot, "--plot", directory=False)
     except ValueError as exc:
         return _user_error(exc, SerialComm())
     curve = drive_contact(row, path, r_eff=values.get("r_eff", 1.0))

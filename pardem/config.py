@@ -1,7 +1,9 @@
 """TOML scene configuration: parse, validate, resolve, build (``pardem run``).
 
 Every key is checked against :data:`SCHEMA` before anything runs; errors are
-one line and name the key path and the rule (``ConfigError``). ``--set
+one line and name the key path and the rule (``ConfigError``). Every number must
+be finite (no nan, no inf) unless its kind allows infinities (``range``: a wall's
+``h_range``). Insertion regions and ``[[bodies]]`` must lie inside the domain. ``--set
 key.path=value`` overrides are applied before validation. The resolved
 configuration (defaults filled in) is what a run writes to ``config.resolved.toml``.
 
@@ -33,6 +35,9 @@ from typing import Any
 
 import numpy as np
 
+from pardem.contact.laws import BY_NAME as CONTACT_LAWS
+from pardem.contact.laws.base import REQUIRED as _LAW_REQUIRED
+
 
 class ConfigError(ValueError):
     """Invalid configuration; the message names the key path and the rule."""
@@ -51,6 +56,15 @@ def _bool3(v):
     return isinstance(v, list) and len(v) == 3 and all(isinstance(x, bool) for x in v)
 
 
+def _all_finite(v) -> bool:
+    """True unless ``v`` (a number or nested lists) holds a nan or an infinity."""
+    if isinstance(v, float):
+        return math.isfinite(v)
+    if isinstance(v, list):
+        return all(_all_finite(x) for x in v)
+    return True
+
+
 # key: (type or predicate, default, rule text)
 _T = {
     "num": (lambda v: isinstance(v, _NUM) and not isinstance(v, bool), "a number"),
@@ -63,6 +77,9 @@ _T = {
              "a list of 2 material names"),
     "num2": (lambda v: isinstance(v, list) and len(v) == 2 and all(isinstance(x, _NUM) for x in v),
              "a list of 2 numbers"),
+    "range": (lambda v: isinstance(v, list) and len(v) == 2 and all(
+        isinstance(x, _NUM) and not isinstance(x, bool) and not math.isnan(x) for x in v),
+        "a list of 2 numbers [lo, hi] (-inf and inf allowed)"),
     "table": (lambda v: isinstance(v, dict), "a table"),
     "int3": (lambda v: isinstance(v, list) and len(v) == 3 and all(isinstance(x, int) and x >= 1 for x in v),
              "a list of 3 positive integers"),
@@ -72,6 +89,10 @@ _T = {
         "a list of [x, y, z, r] spheres"),
 }
 
+#: Kinds whose numbers may be infinite; every other number of a config must be finite (no nan, no inf).
+#: ``table`` values are checked by their own schema.
+_INF_ALLOWED = ("range", "table")
+
 SIMULATION = {"gravity": ("vec3", [0.0, 0.0, -9.81]), "dt": ("num", None), "dt_fraction": ("num", None),
               "skin": ("num", None), "seed": ("int", 0), "max_overlap_fraction": ("num", 0.5),
               "allow_initial_overlap": ("bool", False)}
@@ -80,21 +101,17 @@ MATERIAL = {"density": ("num", REQ), "youngs_modulus": ("num", None), "poisson_r
             "shear_modulus": ("num", None)}
 CONTACT_COMMON = {"materials": ("pair", REQ), "model": ("str", REQ), "restitution": ("num", 0.4),
                   "mu": ("num", 0.0), "mu_roll": ("num", 0.0)}
-CONTACT_MODEL = {
-    "linear": {"kn": ("num", REQ), "kt": ("num", None), "kt_ratio": ("num", 2.0 / 7.0),
-               "gamma_n": ("num", 0.0), "gamma_t": ("num", 0.0)},
-    "hertz_mindlin": {},
-    "eepa": {"k1": ("num", REQ), "k2": ("num", REQ), "f0": ("num", 0.0), "kadh": ("num", 0.0),
-             "n": ("num", 1.0), "chi": ("num", None), "kt_ratio": ("num", 2.0 / 7.0), "kt": ("num", None),
-             "friction_limit": ("str", "adhesive")},
-}
+# the keys of each contact law, from its declaration (pardem/contact/laws/)
+CONTACT_MODEL = {name: {key: (kind, REQ if default is _LAW_REQUIRED else default)
+                        for key, (kind, default) in law.schema().items()}
+                 for name, law in CONTACT_LAWS.items()}
 SPECIES = {"shape": ("str", REQ), "material": ("str", REQ), "radius": ("num", None), "diameter": ("num", None),
            "spheres": ("spheres", None), "radius_distribution": ("table", None)}
 MOTION = {"kind": ("str", "fixed"), "velocity": ("vec3", [0.0, 0.0, 0.0]), "target": ("num", None),
           "force": ("num", None)}
 WALL = {"name": ("str", REQ), "type": ("str", REQ), "material": ("str", REQ), "point": ("vec3", [0.0, 0.0, 0.0]),
         "normal": ("vec3", [0.0, 0.0, 1.0]), "axis": ("vec3", [0.0, 0.0, 1.0]), "radius": ("num", None),
-        "half_angle_deg": ("num", None), "h_range": ("num2", None), "disk_radius": ("num", 0.0),
+        "half_angle_deg": ("num", None), "h_range": ("range", None), "disk_radius": ("num", 0.0),
         "hole_radius": ("num", 0.0), "motion": ("table", None), "active": ("bool", True)}
 BODIES = {"species": ("str", REQ), "positions": ("points", REQ), "velocities": ("points", None)}
 REGION = {"kind": ("str", REQ), "lo": ("vec3", None), "hi": ("vec3", None), "center": ("num2", None),
@@ -127,6 +144,8 @@ def _check_table(data: dict, schema: dict, path: str) -> dict:
             check, rule = _T[kind]
             if not check(data[key]):
                 raise ConfigError(f"{full}: must be {rule}, got {data[key]!r}")
+            if kind not in _INF_ALLOWED and not _all_finite(data[key]):
+                raise ConfigError(f"{full}: must be finite (nan and inf are not allowed), got {data[key]!r}")
             out[key] = data[key]
         elif default is REQ:
             raise ConfigError(f"{full}: required value missing")
@@ -142,31 +161,110 @@ def _positive(value, path, allow_zero=False):
         raise ConfigError(f"{path}: must be {'>= 0' if allow_zero else '> 0'}, got {value}")
 
 
+def contact_law(model, path: str):
+    """The contact law named ``model`` (pardem.contact.laws); a ConfigError naming ``path`` otherwise."""
+    if not isinstance(model, str) or model not in CONTACT_LAWS:
+        raise ConfigError(f"{path}: must be one of {', '.join(CONTACT_LAWS)}, got {model!r}")
+    return CONTACT_LAWS[model]
+
+
+def _check_rule(rule, value, path: str) -> None:
+    """One range rule of a law parameter (``pardem.contact.laws.base.Param.rule``)."""
+    if rule is None or value is None:
+        return
+    if isinstance(rule, tuple):
+        if value not in rule:
+            raise ConfigError(f"{path}: must be {' or '.join(repr(r) for r in rule)}, got {value!r}")
+    elif rule == ">0":
+        _positive(value, path)
+    elif rule == ">=0":
+        _positive(value, path, allow_zero=True)
+    elif rule == "<=0":
+        if not (value <= 0 and math.isfinite(value)):
+            raise ConfigError(f"{path}: must be <= 0, got {value}")
+    else:
+        raise AssertionError(f"unknown parameter rule {rule!r} ({path})")
+
+
 def validate_contact_values(model: str, cc: dict, path: str) -> None:
-    """Range rules of contact parameters (SPEC §2), shared by scene files and ``pardem curve``."""
+    """Range rules of contact parameters, read from the law's declaration (pardem.contact.laws);
+    shared by scene files and ``pardem curve``."""
     for key in ("mu", "mu_roll"):
         if cc.get(key, 0.0) < 0:
             raise ConfigError(f"{path}.{key}: must be >= 0, got {cc[key]}")
-    if model == "linear":
-        _positive(cc["kn"], f"{path}.kn")
-        _positive(cc.get("kt"), f"{path}.kt", allow_zero=True)
-        _positive(cc.get("kt_ratio"), f"{path}.kt_ratio", allow_zero=True)
-    elif model == "eepa":
-        _positive(cc["k1"], f"{path}.k1")
-        _positive(cc["k2"], f"{path}.k2")
-        if cc["k2"] < cc["k1"]:
-            raise ConfigError(f"{path}.k2: must be >= k1 (k2 = {cc['k2']} < k1 = {cc['k1']})")
-        if cc["f0"] > 0:
-            raise ConfigError(f"{path}.f0: constant adhesion must be <= 0 (attractive), got {cc['f0']}")
-        _positive(cc["kadh"], f"{path}.kadh", allow_zero=True)
-        _positive(cc["n"], f"{path}.n")
-        _positive(cc.get("chi"), f"{path}.chi")
-        _positive(cc.get("kt_ratio"), f"{path}.kt_ratio", allow_zero=True)
-        if cc["friction_limit"] not in ("adhesive", "coulomb"):
-            raise ConfigError(f"{path}.friction_limit: must be 'adhesive' or 'coulomb', got {cc['friction_limit']!r}")
+    law = contact_law(model, f"{path}.model")
+    for param in law.params:
+        _check_rule(param.rule, cc.get(param.name), f"{path}.{param.name}")
+    problem = law.check(cc)
+    if problem:
+        raise ConfigError(f"{path}.{problem}")
+
+
+_AXES = "xyz"
+
+
+def _outside_domain(lo, hi, domain, margin=(0.0, 0.0, 0.0)):
+    """First axis on which ``[lo - margin, hi + margin]`` leaves the domain box, with a text; or None.
+
+    On a periodic axis the margin is ignored: a body there may straddle the box faces, and
+    its periodic image carries the part outside."""
+    for a in range(3):
+        m = 0.0 if domain["periodic"][a] else margin[a]
+        if lo[a] - m < domain["lo"][a] or hi[a] + m > domain["hi"][a]:
+            kind = "periodic axis" if domain["periodic"][a] else "axis"
+            return (f"{kind} {_AXES[a]} ({lo[a] - m:.6g} .. {hi[a] + m:.6g} m, "
+                    f"domain {domain['lo'][a]:.6g} .. {domain['hi'][a]:.6g} m)")
+    return None
+
+
+def _check_region_inside(reg: dict, domain: dict, path: str) -> None:
+    """Refuse an empty insertion region or one reaching outside the domain box.
+
+    The rule holds on every axis, periodic ones included: there the box is one period,
+    and a region inside it is what the insertion's overlap test sees (no periodic images)."""
+    if reg["kind"] == "box":
+        lo, hi = reg["lo"], reg["hi"]
+        if any(h <= l for l, h in zip(lo, hi)):
+            raise ConfigError(f"{path}.hi: must exceed {path}.lo on every axis, got lo = {lo}, hi = {hi}")
     else:
-        _positive(cc.get("E_star"), f"{path}.E_star")
-        _positive(cc.get("G_star"), f"{path}.G_star")
+        _positive(reg["radius"], f"{path}.radius")
+        (cx, cy), r, (z0, z1) = reg["center"], reg["radius"], reg["z"]
+        if not z1 > z0:
+            raise ConfigError(f"{path}.z: needs z[0] < z[1] (bottom, top), got {reg['z']}")
+        lo, hi = (cx - r, cy - r, z0), (cx + r, cy + r, z1)
+    where = _outside_domain(lo, hi, domain)
+    if where is not None:
+        raise ConfigError(f"{path}: a {reg['kind']} region must lie inside the domain on every axis; "
+                          f"it reaches outside on {where}")
+
+
+def _body_half_extent(sp: dict) -> np.ndarray:
+    """Smallest half-extent (m) along x, y, z a ``[[bodies]]`` body of species ``sp`` can have.
+
+    Bodies are placed unrotated (body frame = world frame): a sphere reaches r, a paired
+    sphere 0.75 d along x and d/2 across, scaled by the smallest factor the radius
+    distribution can draw. Clumps: zero (their principal frame is only known once the
+    template is built)."""
+    from pardem.particles.shapes import paired_sphere_template, sphere_template
+    if sp["shape"] == "sphere":
+        tmpl = sphere_template(sp["radius"])
+    elif sp["shape"] == "paired":
+        tmpl = paired_sphere_template(sp["diameter"])
+    else:
+        return np.zeros(3)
+    dist = sp.get("radius_distribution") or {}
+    smallest = {"uniform": dist.get("min", 1.0), "lognormal": dist.get("min", 0.0)}.get(dist.get("kind"), 1.0)
+    return smallest * np.max(np.abs(tmpl.offsets) + tmpl.radii[:, None], axis=0)
+
+
+def _check_bodies_inside(positions, sp: dict, domain: dict, path: str) -> None:
+    """Refuse a ``[[bodies]]`` body reaching outside the domain (on a periodic axis: its centre)."""
+    margin = _body_half_extent(sp)
+    for j, p in enumerate(positions):
+        where = _outside_domain(p, p, domain, margin)
+        if where is not None:
+            raise ConfigError(f"{path}.positions[{j}]: the body at {p} must lie inside the domain (on a periodic "
+                              f"axis its centre); it reaches outside on {where}")
 
 
 def validate(raw: dict) -> dict:
@@ -203,24 +301,29 @@ def validate(raw: dict) -> dict:
             raise ConfigError(f"materials.{name}.poisson_ratio: must lie in (-1, 0.5), got {m['poisson_ratio']}")
         cfg["materials"][name] = m
     cfg["contacts"] = []
+    pair_entry = {}                            # sorted material pair -> index of its [[contacts]] entry
     for k, c in enumerate(raw.get("contacts", [])):
         path = f"contacts[{k}]"
         model = c.get("model") if isinstance(c, dict) else None
-        if model not in CONTACT_MODEL:
-            raise ConfigError(f"{path}.model: must be one of {', '.join(CONTACT_MODEL)}, got {model!r}")
+        law = contact_law(model, f"{path}.model")
         cc = _check_table(c, {**CONTACT_COMMON, **CONTACT_MODEL[model]}, path)
         for mname in cc["materials"]:
             if mname not in cfg["materials"]:
                 raise ConfigError(f"{path}.materials: unknown material '{mname}'")
+        pair = tuple(sorted(cc["materials"]))
+        if pair in pair_entry:
+            raise ConfigError(f"{path}.materials: the pair {cc['materials']} is also given by "
+                              f"contacts[{pair_entry[pair]}] (one [[contacts]] entry per material pair)")
+        pair_entry[pair] = k
         e = cc["restitution"]
         if not 0 < e <= 1:
             raise ConfigError(f"{path}.restitution: must lie in (0, 1], got {e}")
         validate_contact_values(model, cc, path)
-        if model == "hertz_mindlin":
+        if law.needs_moduli:
             for mname in cc["materials"]:
                 mt = cfg["materials"][mname]
                 if "youngs_modulus" not in mt and "shear_modulus" not in mt:
-                    raise ConfigError(f"materials.{mname}.youngs_modulus: required for hertz_mindlin contacts")
+                    raise ConfigError(f"materials.{mname}.youngs_modulus: required for {model} contacts")
         cfg["contacts"].append(cc)
     cfg["species"] = {}
     for name, sp in raw.get("species", {}).items():
@@ -246,6 +349,9 @@ def validate(raw: dict) -> dict:
             raise ConfigError(f"{path}.shape: must be sphere, paired or clump, got {shape!r}")
         dist = s.get("radius_distribution")
         if dist is not None:
+            for dkey, dval in dist.items():       # a lognormal may be untruncated above (max = inf)
+                if isinstance(dval, float) and not (math.isfinite(dval) or (dkey == "max" and dval > 0)):
+                    raise ConfigError(f"{path}.radius_distribution.{dkey}: must be finite, got {dval}")
             kind = dist.get("kind")
             if kind == "uniform":
                 if not 0 < dist.get("min", 0) <= dist.get("max", 0):
@@ -268,6 +374,11 @@ def validate(raw: dict) -> dict:
             raise ConfigError(f"{path}.material: unknown material '{ww['material']}'")
         if ww["type"] not in ("plane", "cylinder", "cone"):
             raise ConfigError(f"{path}.type: must be plane, cylinder or cone, got {ww['type']!r}")
+        for key in ("normal", "axis"):           # directions: only their sense matters, not their length
+            if math.hypot(*ww[key]) == 0.0:
+                raise ConfigError(f"{path}.{key}: must be a non-zero direction, got {ww[key]}")
+        if "h_range" in ww and not ww["h_range"][0] < ww["h_range"][1]:
+            raise ConfigError(f"{path}.h_range: needs lo < hi, got {ww['h_range']}")
         if ww["type"] == "cylinder":
             if "radius" not in ww:
                 raise ConfigError(f"{path}.radius: required value missing for a cylinder")
@@ -294,6 +405,7 @@ def validate(raw: dict) -> dict:
             raise ConfigError(f"bodies[{k}].species: unknown species '{bb['species']}'")
         if "velocities" in bb and len(bb["velocities"]) != len(bb["positions"]):
             raise ConfigError(f"bodies[{k}].velocities: need one velocity per position")
+        _check_bodies_inside(bb["positions"], cfg["species"][bb["species"]], cfg["domain"], f"bodies[{k}]")
         cfg["bodies"].append(bb)
     cfg["insert"] = []
     for k, ins in enumerate(raw.get("insert", [])):
@@ -315,6 +427,7 @@ def validate(raw: dict) -> dict:
                 raise ConfigError(f"{path}.region: a cylinder region needs center, radius and z")
         else:
             raise ConfigError(f"{path}.region.kind: must be 'box' or 'cylinder', got {reg['kind']!r}")
+        _check_region_inside(reg, cfg["domain"], f"{path}.region")
         ii["region"] = reg
         cfg["insert"].append(ii)
     cfg["decomposition"] = _check_table(raw.get("decomposition", {}), DECOMPOSITION, "decomposition")
@@ -365,18 +478,19 @@ def apply_overrides(raw: dict, overrides: list[str]) -> dict:
         key, value = item.split("=", 1)
         parts = key.strip().split(".")
         node = raw
-        for p in parts[:-1]:
+        for depth, p in enumerate(parts):
             if isinstance(node, list):
                 if not p.isdigit() or int(p) >= len(node):
-                    raise ConfigError(f"--set {key}: no list item {p}")
-                node = node[int(p)]
+                    raise ConfigError(f"--set {key}: no list item {p} (the list has {len(node)} items, "
+                                      f"numbered from 0)")
+                p = int(p)
+            elif not isinstance(node, dict):
+                raise ConfigError(f"--set {key}: {'.'.join(parts[:depth])} is the value {node!r}, "
+                                  f"not a table or list")
+            if depth == len(parts) - 1:
+                node[p] = parse_value(value)
             else:
-                node = node.setdefault(p, {})
-        last = parts[-1]
-        if isinstance(node, list):
-            node[int(last)] = parse_value(value)
-        else:
-            node[last] = parse_value(value)
+                node = node[p] if isinstance(node, list) else node.setdefault(p, {})
     return raw
 
 
