@@ -546,7 +546,15 @@ def _is_uniaxial_run(run_dir: str) -> bool:
 def collect(out_dirs, plot=True, measured=None) -> dict:
     """Gather level results (``level_*/result.json``) into the flow function; write CSV, JSON and plots.
 
-    ``measured``: a CSV of measured points (:func:`read_measured`) drawn over the flow function."""
+    ``measured``: a CSV of measured points (:func:`read_measured`) drawn over the flow function.
+    Refuses (ConfigError, nothing written) a directory that is missing or holds no uniaxial run
+    (neither ``fill.json`` nor a ``[uniaxial]`` table in ``config.resolved.toml``)."""
+    for d in out_dirs:
+        if not os.path.isdir(d):
+            raise ConfigError(f"{d}: no such directory")
+        if not _is_uniaxial_run(d):
+            raise ConfigError(f"{d}: not a uniaxial run directory (no fill.json, no [uniaxial] table in "
+                              f"config.resolved.toml); collect gathers the levels of a uniaxial preset")
     if measured is not None:
         measured = read_measured(measured, "--measured")
     levels, fill, base = [], {}, out_dirs[0]
