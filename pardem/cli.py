@@ -366,6 +366,26 @@ def _cmd_calibrate(args):
     return main(args)
 
 
+def _args_view(p):
+    p.add_argument("run", help="run directory holding output.xdmf (or the .xdmf file)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--snapshot", type=int, metavar="K", help="the K-th snapshot (0-based; negative from the end; "
+                                                            "default the last)")
+    g.add_argument("--all", action="store_true", help="one picture per snapshot")
+    p.add_argument("--out", metavar="PNG", help="picture file (with --all a pattern with {k}; default "
+                                                "RUN/pictures/snapshot_KKKK.png)")
+    p.add_argument("--walls", help="auto (default) | all | none | wall names, comma-separated")
+    p.add_argument("--size", type=int, nargs=2, metavar=("W", "H"), help="picture size in pixels")
+
+
+def _cmd_view(args):
+    from pardem.view import run_view
+    opts = ([f"--snapshot={args.snapshot}"] if args.snapshot is not None else []) + (["--all"] if args.all else []) \
+        + ([f"--out={args.out}"] if args.out else []) + ([f"--walls={args.walls}"] if args.walls else []) \
+        + (["--size", str(args.size[0]), str(args.size[1])] if args.size else [])
+    return run_view(args.run, opts)
+
+
 # name -> (handler, one-line help, add_arguments or None)
 COMMANDS = {
     "info": (_cmd_info, "print versions, MPI library, parallel HDF5 status, ranks", _args_info),
@@ -377,6 +397,8 @@ COMMANDS = {
     "calibrate": (_cmd_calibrate, "fit contact parameters of a uniaxial preset to a measured flow function",
                   _args_calibrate),
     "submit": (_cmd_submit, "submit a workflow (uniaxial, scaling, run) to Slurm from a site profile", _args_submit),
+    "view": (_cmd_view, "draw a run's snapshots with ParaView (pvpython): spheres coloured by speed, PNG files",
+             _args_view),
 }
 
 
