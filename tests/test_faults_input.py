@@ -229,6 +229,17 @@ def test_out_in_an_unwritable_directory_refused(tmp_path, capsys):
         ro.chmod(0o755)
 
 
+def test_out_refused_where_the_system_denies_writing(tmp_path, capsys, monkeypatch):
+    """The same refusal as root, where only a read-only file system denies writing: ``os.access`` says no."""
+    denied = str(tmp_path / "ro")
+    os.mkdir(denied)
+    real_access = os.access
+    monkeypatch.setattr(os, "access", lambda path, mode: False if str(path) == denied else real_access(path, mode))
+    code = main(["run", str(EXAMPLE), "--out", os.path.join(denied, "run"), "--steps", "10", *SMALL])
+    _one_line(capsys, code, "--out", "not writable")
+    assert os.listdir(denied) == []
+
+
 def test_out_that_is_a_file_exits_2_without_traceback(tmp_path):
     f = tmp_path / "afile"
     f.write_text("")
