@@ -18,7 +18,8 @@ What is drawn:
 * coloured by the speed |v| of the body (m/s; clump members take their body's velocity), on one
   colour scale for all the pictures of a call (``--vmax`` fixes it);
 * walls: snapshots hold no wall geometry, so they are drawn from the run's
-  ``config.resolved.toml`` at their configured position (translucent grey; cylinders and cones
+  ``config.resolved.toml`` (beside ``output.xdmf`` or one folder up, as for the levels of a
+  uniaxial run) at their configured position (translucent grey; cylinders and cones
   only their far half, so that the bodies in front stay visible). ``--walls auto`` (default)
   draws the walls that stay where the configuration puts them: fixed and active walls, without
   the ones the protocols move or remove (top platen, mould, gate, lid). ``--walls all``,
@@ -226,9 +227,11 @@ def wall_mesh(wall, lo, hi, view_dir):
 def walls_to_draw(run_dir, choice):
     """Wall tables of the run's config.resolved.toml selected by ``choice``, and the box (lo, hi)."""
     import tomllib
-    path = os.path.join(run_dir, "config.resolved.toml")
-    if choice == "none" or not os.path.isfile(path):
+    found = [p for p in (os.path.join(run_dir, "config.resolved.toml"),
+                         os.path.join(os.path.dirname(run_dir), "config.resolved.toml")) if os.path.isfile(p)]
+    if choice == "none" or not found:
         return [], None
+    path = found[0]
     with open(path, "rb") as fh:
         cfg = tomllib.load(fh)
     walls = cfg.get("walls", [])
