@@ -31,12 +31,12 @@ from pardem.contact.forces import pair_forces  # noqa: E402
 def kernel_call(sim, rows):
     """One pair_forces evaluation of ``sim``'s state with the parameter rows of ``rows`` (a Simulation)."""
     v = sim.verlet
-    pair_forces(v.pair_i, v.pair_j, v.pair_shift, v.n, sim._box_len, sim.n_elem_owned,
+    pair_forces(rows._pair_law, v.pair_i, v.pair_j, v.pair_shift, v.n, sim._box_len, sim.n_elem_owned,
                 sim.elem_pos, sim.elem_radius, sim.elem_body, sim.elem_material,
                 sim.body_pos, sim.body_vel, sim.body_omega, sim.body_mass, sim.body_inertia_scalar,
                 rows.mat_row, rows.params, sim.pair_history.copy(), sim.dt,
                 sim.body_force, sim.body_torque, sim.pair_overlap.copy(), sim.pair_fn.copy(), sim._stats.copy(),
-                rows._pp_fast_row, sim._pp_spheres)
+                sim._pp_spheres)
 
 
 def main(argv=None):

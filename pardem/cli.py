@@ -181,9 +181,10 @@ def _cmd_run(args):
 
 
 def _args_curve(p):
-    p.add_argument("--model", required=True, choices=["linear", "hertz_mindlin", "eepa"])
+    p.add_argument("--model", required=True, help="contact law: a name of pardem/contact/laws/ "
+                                                  "(linear, hertz_mindlin, eepa, ...)")
     p.add_argument("params", nargs="*", metavar="KEY=VALUE",
-                   help="model parameters: eepa k1 k2 f0 kadh n [chi] [mu]; linear kn [mu]; "
+                   help="law parameters (its curve keys): eepa k1 k2 f0 kadh n [chi] [mu]; linear kn [mu]; "
                         "hertz_mindlin E_star G_star r_eff [mu]")
     p.add_argument("--path", required=True, help="comma-separated overlap waypoints (m)")
     p.add_argument("--points", type=int, default=200, help="samples per path segment")
@@ -191,15 +192,16 @@ def _args_curve(p):
     p.add_argument("--plot", help="optional PNG of force against overlap")
 
 
-CURVE_KEYS = {"eepa": ({"k1", "k2"}, {"f0": 0.0, "kadh": 0.0, "n": 1.0, "chi": None, "mu": 0.0,
-                                          "friction_limit": "adhesive"}),
-              "linear": ({"kn"}, {"mu": 0.0}),
-              "hertz_mindlin": ({"E_star", "G_star"}, {"r_eff": 1.0, "mu": 0.0})}
+def curve_keys(model):
+    """(required set, optional defaults) of ``pardem curve`` for a law, from its declaration
+    (pardem.contact.laws; imported here, not at start-up, to keep ``pardem`` quick to start)."""
+    from pardem.config import contact_law
+    return contact_law(model, "--model").curve_keys
 
 
 def parse_curve_params(model, items):
     """``key=value`` words of ``pardem curve`` into a dict, refusing unknown or missing keys."""
-    required, optional = CURVE_KEYS[model]
+    required, optional = curve_keys(model)
     values = dict(optional)
     for item in items:
         if "=" not in item:
@@ -236,15 +238,9 @@ def parse_waypoints(text: str) -> list[float]:
 
 def curve_row(model, v):
     """Validated parameter row for ``pardem curve`` (same rules as scene files)."""
-    from pardem.contact.models import eepa_row, hertz_row, linear_row
-    from pardem.config import validate_contact_values
+    from pardem.config import contact_law, validate_contact_values
     validate_contact_values(model, v, "curve")
-    if model == "eepa":
-        return eepa_row(v["k1"], v["k2"], v["f0"], v["kadh"], v["n"], v["chi"], mu=v["mu"],
-                        friction_limit=v["friction_limit"])
-    if model == "linear":
-        return linear_row(v["kn"], 0.0, 1.0, mu=v["mu"])
-    return hertz_row(v["E_star"], v["G_star"], 1.0, mu=v["mu"])
+    return contact_law(model, "--model").curve_row(v)
 
 
 def _cmd_curve(args):

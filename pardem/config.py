@@ -35,6 +35,9 @@ from typing import Any
 
 import numpy as np
 
+from pardem.contact.laws import BY_NAME as CONTACT_LAWS
+from pardem.contact.laws.base import REQUIRED as _LAW_REQUIRED
+
 
 class ConfigError(ValueError):
     """Invalid configuration; the message names the key path and the rule."""
@@ -98,14 +101,10 @@ MATERIAL = {"density": ("num", REQ), "youngs_modulus": ("num", None), "poisson_r
             "shear_modulus": ("num", None)}
 CONTACT_COMMON = {"materials": ("pair", REQ), "model": ("str", REQ), "restitution": ("num", 0.4),
                   "mu": ("num", 0.0), "mu_roll": ("num", 0.0)}
-CONTACT_MODEL = {
-    "linear": {"kn": ("num", REQ), "kt": ("num", None), "kt_ratio": ("num", 2.0 / 7.0),
-               "gamma_n": ("num", 0.0), "gamma_t": ("num", 0.0)},
-    "hertz_mindlin": {},
-    "eepa": {"k1": ("num", REQ), "k2": ("num", REQ), "f0": ("num", 0.0), "kadh": ("num", 0.0),
-             "n": ("num", 1.0), "chi": ("num", None), "kt_ratio": ("num", 2.0 / 7.0), "kt": ("num", None),
-             "friction_limit": ("str", "adhesive")},
-}
+# the keys of each contact law, from its declaration (pardem/contact/laws/)
+CONTACT_MODEL = {name: {key: (kind, REQ if default is _LAW_REQUIRED else default)
+                        for key, (kind, default) in law.schema().items()}
+                 for name, law in CONTACT_LAWS.items()}
 SPECIES = {"shape": ("str", REQ), "material": ("str", REQ), "radius": ("num", None), "diameter": ("num", None),
            "spheres": ("spheres", None), "radius_distribution": ("table", None)}
 MOTION = {"kind": ("str", "fixed"), "velocity": ("vec3", [0.0, 0.0, 0.0]), "target": ("num", None),
@@ -162,31 +161,43 @@ def _positive(value, path, allow_zero=False):
         raise ConfigError(f"{path}: must be {'>= 0' if allow_zero else '> 0'}, got {value}")
 
 
+def contact_law(model, path: str):
+    """The contact law named ``model`` (pardem.contact.laws); a ConfigError naming ``path`` otherwise."""
+    if not isinstance(model, str) or model not in CONTACT_LAWS:
+        raise ConfigError(f"{path}: must be one of {', '.join(CONTACT_LAWS)}, got {model!r}")
+    return CONTACT_LAWS[model]
+
+
+def _check_rule(rule, value, path: str) -> None:
+    """One range rule of a law parameter (``pardem.contact.laws.base.Param.rule``)."""
+    if rule is None or value is None:
+        return
+    if isinstance(rule, tuple):
+        if value not in rule:
+            raise ConfigError(f"{path}: must be {' or '.join(repr(r) for r in rule)}, got {value!r}")
+    elif rule == ">0":
+        _positive(value, path)
+    elif rule == ">=0":
+        _positive(value, path, allow_zero=True)
+    elif rule == "<=0":
+        if not (value <= 0 and math.isfinite(value)):
+            raise ConfigError(f"{path}: must be <= 0, got {value}")
+    else:
+        raise AssertionError(f"unknown parameter rule {rule!r} ({path})")
+
+
 def validate_contact_values(model: str, cc: dict, path: str) -> None:
-    """Range rules of contact parameters (SPEC §2), shared by scene files and ``pardem curve``."""
+    """Range rules of contact parameters, read from the law's declaration (pardem.contact.laws);
+    shared by scene files and ``pardem curve``."""
     for key in ("mu", "mu_roll"):
         if cc.get(key, 0.0) < 0:
             raise ConfigError(f"{path}.{key}: must be >= 0, got {cc[key]}")
-    if model == "linear":
-        _positive(cc["kn"], f"{path}.kn")
-        _positive(cc.get("kt"), f"{path}.kt", allow_zero=True)
-        _positive(cc.get("kt_ratio"), f"{path}.kt_ratio", allow_zero=True)
-    elif model == "eepa":
-        _positive(cc["k1"], f"{path}.k1")
-        _positive(cc["k2"], f"{path}.k2")
-        if cc["k2"] < cc["k1"]:
-            raise ConfigError(f"{path}.k2: must be >= k1 (k2 = {cc['k2']} < k1 = {cc['k1']})")
-        if cc["f0"] > 0:
-            raise ConfigError(f"{path}.f0: constant adhesion must be <= 0 (attractive), got {cc['f0']}")
-        _positive(cc["kadh"], f"{path}.kadh", allow_zero=True)
-        _positive(cc["n"], f"{path}.n")
-        _positive(cc.get("chi"), f"{path}.chi")
-        _positive(cc.get("kt_ratio"), f"{path}.kt_ratio", allow_zero=True)
-        if cc["friction_limit"] not in ("adhesive", "coulomb"):
-            raise ConfigError(f"{path}.friction_limit: must be 'adhesive' or 'coulomb', got {cc['friction_limit']!r}")
-    else:
-        _positive(cc.get("E_star"), f"{path}.E_star")
-        _positive(cc.get("G_star"), f"{path}.G_star")
+    law = contact_law(model, f"{path}.model")
+    for param in law.params:
+        _check_rule(param.rule, cc.get(param.name), f"{path}.{param.name}")
+    problem = law.check(cc)
+    if problem:
+        raise ConfigError(f"{path}.{problem}")
 
 
 _AXES = "xyz"
@@ -294,8 +305,7 @@ def validate(raw: dict) -> dict:
     for k, c in enumerate(raw.get("contacts", [])):
         path = f"contacts[{k}]"
         model = c.get("model") if isinstance(c, dict) else None
-        if model not in CONTACT_MODEL:
-            raise ConfigError(f"{path}.model: must be one of {', '.join(CONTACT_MODEL)}, got {model!r}")
+        law = contact_law(model, f"{path}.model")
         cc = _check_table(c, {**CONTACT_COMMON, **CONTACT_MODEL[model]}, path)
         for mname in cc["materials"]:
             if mname not in cfg["materials"]:
@@ -309,11 +319,11 @@ def validate(raw: dict) -> dict:
         if not 0 < e <= 1:
             raise ConfigError(f"{path}.restitution: must lie in (0, 1], got {e}")
         validate_contact_values(model, cc, path)
-        if model == "hertz_mindlin":
+        if law.needs_moduli:
             for mname in cc["materials"]:
                 mt = cfg["materials"][mname]
                 if "youngs_modulus" not in mt and "shear_modulus" not in mt:
-                    raise ConfigError(f"materials.{mname}.youngs_modulus: required for hertz_mindlin contacts")
+                    raise ConfigError(f"materials.{mname}.youngs_modulus: required for {model} contacts")
         cfg["contacts"].append(cc)
     cfg["species"] = {}
     for name, sp in raw.get("species", {}).items():

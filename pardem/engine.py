@@ -31,10 +31,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from pardem.contact.forces import (N_STATS, STAT_CONTACTS, STAT_MAX_OVERLAP_RATIO, start_body_forces,
-                                   build_wall_list, empty_history, pair_forces, single_row_fast_path,
-                                   wall_forces_listed)
-from pardem.contact.models import (EEPA, HERTZ, LINEAR, P_K1, P_K2, P_KT, P_MODEL, P_MU,
-                                   N_PARAMS)
+                                   build_wall_list, empty_history, pair_forces, pair_law, wall_forces_listed,
+                                   wall_law)
+from pardem.contact.laws import law_of_row
+from pardem.contact.laws.base import N_PARAMS
 from pardem.decomposition.serial import SerialDomain
 from pardem.exact_sum import EXPANSION_SIZE
 from pardem.integrate.verlet import angular_velocity, kick, kick_drift, place_elements
@@ -394,7 +394,7 @@ class Simulation:
 
     @staticmethod
     def _needs_history(rows) -> bool:
-        return any(r[P_MU] > 0 or int(r[P_MODEL]) == EEPA for r in rows)
+        return any(law_of_row(r).needs_history(r) for r in rows)
 
     def critical_time_step(self) -> float:
         """T_c (s) of SPEC §3: √(m_min/k_max) for spring models; Rayleigh time for Hertz."""
@@ -408,10 +408,9 @@ class Simulation:
         k_max = 0.0
         t_c = math.inf
         for r in rows:
-            model = int(r[P_MODEL])
-            if model in (LINEAR, EEPA):
-                k_max = max(k_max, r[P_K1], r[P_K2] if model == EEPA else 0.0, r[P_KT])
-            elif model == HERTZ:
+            law = law_of_row(r)
+            k_max = max(k_max, law.stiffness(r))
+            if law.rayleigh_time:
                 for mat in self.materials.values():
                     if mat.index in self._body_materials() and not math.isnan(mat.youngs_modulus):
                         nu = mat.poisson_ratio
@@ -459,6 +458,7 @@ class Simulation:
         self.wall_partials = np.zeros((w * 3, EXPANSION_SIZE))
         self.wall_partial_count = np.zeros(w * 3, np.int64)
         self.wall_contacts = np.zeros(w, np.int64)
+        self._wall_law = wall_law(self.params, self.mat_row, self.wall_material)
         self.uses_pair_history = self._needs_history(self._used_rows(True))
         self.uses_wall_history = self._needs_history(self._used_rows(False))
         m = self.n_elem_owned
@@ -554,11 +554,10 @@ class Simulation:
         self.pair_overlap = np.zeros(n)
         self.pair_fn = np.zeros(n)
         self._box_len = self.box_hi - self.box_lo
-        # one linear or EEPA row for every pair present here: pair_forces runs its hoisted loop (same bits)
+        # one row for every pair present here: pair_forces runs with its constants hoisted (same code)
         mats = np.unique(self.elem_material).tolist()
         idx = [int(self.mat_row[a, b]) for a in mats for b in mats]
-        self._pp_fast_row = -1 if not idx or min(idx) < 0 else \
-            single_row_fast_path([self.params[r] for r in idx], idx[0])
+        self._pair_law = pair_law(self.params, idx, hoist=bool(idx) and min(idx) >= 0)
         # single-sphere bodies only (ghosts too): element row == body row, member at the centre
         self._pp_spheres = bool(self.elem_gid.shape[0] == self.body_gid.shape[0] and not self.elem_offset.any())
         self._build_wall_list()
@@ -597,7 +596,7 @@ class Simulation:
         if len(self.walls):
             self.wall_partial_count[:] = 0
             self.wall_contacts[:] = 0
-            wall_forces_listed(self._wall_list_elem, self._wall_list_wall, self._wall_list_n,
+            wall_forces_listed(self._wall_law, self._wall_list_elem, self._wall_list_wall, self._wall_list_n,
                         self.elem_pos, self.elem_radius, self.elem_body, self.elem_material,
                         self.body_pos, self.body_vel, self.body_omega, self.body_mass, self.body_inertia_scalar,
                         self.wall_type, self.wall_geom, self.wall_shift, self.wall_vel, self.wall_active,
@@ -903,8 +902,8 @@ class Simulation:
         statistics arrays (per-pair overlaps and normal forces always land in ``pair_overlap`` and
         ``pair_fn``)."""
         v = self.verlet
-        pair_forces(v.pair_i, v.pair_j, v.pair_shift, v.n, self._box_len, self.n_elem_owned,
+        pair_forces(self._pair_law, v.pair_i, v.pair_j, v.pair_shift, v.n, self._box_len, self.n_elem_owned,
                     self.elem_pos, self.elem_radius, self.elem_body, self.elem_material,
                     self.body_pos, self.body_vel, self.body_omega, self.body_mass, self.body_inertia_scalar,
                     self.mat_row, self.params, history, self.dt, force, torque, self.pair_overlap,
-                    self.pair_fn, stats, self._pp_fast_row, self._pp_spheres)
+                    self.pair_fn, stats, self._pp_spheres)

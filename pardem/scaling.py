@@ -25,12 +25,10 @@ import copy
 import math
 
 from pardem.config import ConfigError
+from pardem.contact.laws import BY_NAME as CONTACT_LAWS
 
 SCALING = {"reference_radius": ("num", None), "radius": ("num", None), "adhesion_exponent": ("num", 2.0),
            "scale_stiffness": ("bool", True), "scale_adhesion": ("bool", True)}
-
-STIFFNESS_KEYS = ("k1", "k2", "kadh", "kn", "kt")
-
 
 def factor(table: dict) -> float:
     """Scale factor s = R / R0 of a validated ``[scaling]`` table."""
@@ -53,14 +51,17 @@ def check_table(table: dict) -> dict:
 
 
 def scale_contact(c: dict, s: float, p: float, scale_stiffness: bool, scale_adhesion: bool = True) -> dict:
-    """One ``[[contacts]]`` entry scaled (SPEC §4 table)."""
+    """One ``[[contacts]]`` entry scaled by the rules its law declares for each parameter
+    (``Param.scaling``: "stiffness" × s, "adhesion" × s^p, else unchanged; docs/physics.md §coarse graining)."""
     c = dict(c)
-    if c["model"] in ("linear", "eepa") and scale_stiffness:
-        for key in STIFFNESS_KEYS:
-            if key in c and c[key] is not None:
-                c[key] = c[key] * s
-    if c["model"] == "eepa" and "f0" in c and scale_adhesion:
-        c["f0"] = c["f0"] * s**p
+    for param in CONTACT_LAWS[c["model"]].params:
+        value = c.get(param.name)
+        if value is None:
+            continue
+        if param.scaling == "stiffness" and scale_stiffness:
+            c[param.name] = value * s
+        elif param.scaling == "adhesion" and scale_adhesion:
+            c[param.name] = value * s**p
     return c
 
 

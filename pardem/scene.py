@@ -17,7 +17,8 @@ import time
 import numpy as np
 
 from pardem.config import ConfigError, to_toml
-from pardem.contact.models import effective_moduli, eepa_row, hertz_row, linear_row, shear_to_young
+from pardem.contact.laws import BY_NAME as CONTACT_LAWS
+from pardem.contact.laws.base import youngs_modulus as _youngs
 from pardem.engine import InstabilityError, SceneError, Simulation
 from pardem.insertion import BoxRegion, CylinderRegion, InsertionError, insert_random, morton_order, radius_scales
 from pardem.particles.quaternion import random_unit_quaternions
@@ -35,24 +36,9 @@ def make_template(name: str, sp: dict):
     return clump_template(spheres[:, :3], spheres[:, 3], name=name)
 
 
-def _youngs(mat: dict) -> float:
-    if "youngs_modulus" in mat:
-        return mat["youngs_modulus"]
-    return shear_to_young(mat["shear_modulus"], mat["poisson_ratio"])
-
-
 def contact_row(c: dict, materials: dict) -> np.ndarray:
-    """Parameter row of a ``[[contacts]]`` entry (pardem.contact.models)."""
-    model = c["model"]
-    if model == "linear":
-        kt = c.get("kt", c["kt_ratio"] * c["kn"])
-        return linear_row(c["kn"], kt, c["restitution"], c["mu"], c["mu_roll"], c["gamma_n"], c["gamma_t"])
-    if model == "eepa":
-        return eepa_row(c["k1"], c["k2"], c["f0"], c["kadh"], c["n"], c.get("chi"), c["kt_ratio"],
-                        c["restitution"], c["mu"], c["mu_roll"], c["friction_limit"], c.get("kt"))
-    a, b = (materials[m] for m in c["materials"])
-    e_star, g_star = effective_moduli(_youngs(a), a["poisson_ratio"], _youngs(b), b["poisson_ratio"])
-    return hertz_row(e_star, g_star, c["restitution"], c["mu"], c["mu_roll"])
+    """Parameter row of a validated ``[[contacts]]`` entry, built by its law (pardem.contact.laws)."""
+    return CONTACT_LAWS[c["model"]].row(c, materials)
 
 
 def max_scale(dist) -> float:

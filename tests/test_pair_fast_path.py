@@ -1,15 +1,17 @@
-"""The hoisted single-row pair loop gives the generic loop's results bit for bit (issue 9).
+"""The hoisted single-row pair loop gives the per-row loop's results bit for bit (issues 9, 21).
 
-``pair_forces`` runs a loop with the parameters hoisted when every pair present uses one linear
-or EEPA row (``single_row_fast_path``). It must do exactly the arithmetic of the generic
-``resolve_contact`` path: forces, torques, history, overlaps, normal forces and statistics are
-compared with ``np.array_equal`` on a compacted bed with many touching pairs, in every branch
-(virgin loading, unloading, adhesive; sliding and sticking; rolling friction)."""
+``pair_forces`` is one loop compiled per law selector: with one row's constants hoisted (the
+engine's choice when every pair present uses that row, ``pair_law``) or reading each pair's row
+and law from ``params`` (``selector(rows, hoist=False)``). Both must give the same bits:
+forces, torques, history, overlaps, normal forces and statistics are compared with
+``np.array_equal`` on a compacted bed with many touching pairs, in every branch (virgin loading,
+unloading, adhesive; sliding and sticking; rolling friction), for every law."""
 import numpy as np
 import pytest
 
-from pardem.contact.forces import N_STATS, pair_forces, single_row_fast_path
-from pardem.contact.models import eepa_row, linear_row
+from pardem.contact.forces import N_STATS, pair_forces, pair_law
+from pardem.contact.laws import selector
+from pardem.contact.models import eepa_row, hertz_row, linear_row
 from pardem.engine import Simulation
 from pardem.insertion import BoxRegion, insert_random
 from pardem.particles.shapes import paired_sphere_template, sphere_template
@@ -22,6 +24,7 @@ ROWS = {
                                        friction_limit="coulomb"),
     "linear_rolling": linear_row(2000.0, 2000.0 * 2 / 7, 0.5, mu=0.5, mu_roll=0.01),
     "linear_frictionless": linear_row(2000.0, 0.0, 0.5),
+    "hertz_rolling": hertz_row(3e7, 1.2e7, 0.5, mu=0.4, mu_roll=0.005),
 }
 
 
@@ -46,7 +49,7 @@ def _compacted(row, paired, n=200):
     return sim
 
 
-def _evaluate(sim, fast_row):
+def _evaluate(sim, law):
     v = sim.verlet
     hist = sim.pair_history.copy()
     force = np.zeros_like(sim.body_force)
@@ -54,11 +57,11 @@ def _evaluate(sim, fast_row):
     overlap = np.zeros(v.n)
     fn = np.zeros(v.n)
     stats = np.zeros(N_STATS)
-    pair_forces(v.pair_i, v.pair_j, v.pair_shift, v.n, sim._box_len, sim.n_elem_owned,
+    pair_forces(law, v.pair_i, v.pair_j, v.pair_shift, v.n, sim._box_len, sim.n_elem_owned,
                 sim.elem_pos, sim.elem_radius, sim.elem_body, sim.elem_material,
                 sim.body_pos, sim.body_vel, sim.body_omega, sim.body_mass, sim.body_inertia_scalar,
                 sim.mat_row, sim.params, hist, sim.dt, force, torque, overlap, fn, stats,
-                fast_row, sim._pp_spheres if fast_row >= 0 else False)
+                sim._pp_spheres)
     return force, torque, hist, overlap, fn, stats
 
 
@@ -66,14 +69,16 @@ def _evaluate(sim, fast_row):
 @pytest.mark.parametrize("name", list(ROWS))
 def test_hoisted_pair_loop_is_bitwise_the_generic_loop(name, paired):
     sim = _compacted(ROWS[name], paired)
-    assert sim._pp_fast_row >= 0, "the scene should take the hoisted loop"
+    assert hasattr(sim._pair_law, "_fields"), "the scene should take the hoisted loop (one row's consts)"
+    per_row = selector(list(sim.params), hoist=False)
+    assert isinstance(per_row, tuple) and not hasattr(per_row, "_fields")
     tensile = False
     for stage in ("loaded", "unloading"):
         if stage == "unloading":             # the platen goes back up: unloading and adhesive branches
             sim.walls[1].motion = ConstantVelocity((0, 0, 0.4))
             sim.run(steps=100)
-        generic = _evaluate(sim, -1)
-        hoisted = _evaluate(sim, sim._pp_fast_row)
+        generic = _evaluate(sim, per_row)
+        hoisted = _evaluate(sim, sim._pair_law)
         touching = int(generic[5][1])
         # the frictionless pairs relax apart when the platen lifts: fewer contacts left (74 seen)
         assert touching > (100 if stage == "loaded" else 50), (stage, touching)
@@ -84,10 +89,14 @@ def test_hoisted_pair_loop_is_bitwise_the_generic_loop(name, paired):
         assert tensile, "no adhesive (tensile) contact was exercised"
 
 
-def test_fast_path_only_for_one_linear_or_eepa_row():
-    from pardem.contact.models import hertz_row
+def test_hoisted_only_for_one_row():
     e = eepa_row(1000.0, 3500.0, -0.001, 0.0)
-    assert single_row_fast_path([e, e.copy()], 3) == 3
-    assert single_row_fast_path([e, linear_row(1.0, 1.0, 0.5)], 0) == -1
-    assert single_row_fast_path([hertz_row(1e9, 1e9, 0.5)], 0) == -1
-    assert single_row_fast_path([], 0) == -1
+    lin = linear_row(1.0, 1.0, 0.5)
+    params = np.array([lin, e, e.copy()])
+    hoisted = pair_law(params, [1, 2])
+    assert type(hoisted).__name__ == "EepaConsts" and hoisted.k1 == 1000.0
+    assert type(pair_law(np.array([hertz_row(1e9, 1e9, 0.5)]), [0])).__name__ == "HertzConsts"
+    mixed = pair_law(params, [0, 1])                # two rows: every law of params, read per pair
+    assert [type(m).__name__ for m in mixed] == ["LinearConsts", "EepaConsts"]
+    assert [type(m).__name__ for m in pair_law(params, [])] == ["LinearConsts", "EepaConsts"]
+    assert [type(m).__name__ for m in pair_law(params, [1, 1], hoist=False)] == ["LinearConsts", "EepaConsts"]

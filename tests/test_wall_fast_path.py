@@ -1,8 +1,8 @@
-"""The flat wall-contact loop gives the generic path's results bit for bit (issue 9).
+"""The wall loop over the wall list gives the all-pairs results bit for bit (issues 9, 21).
 
-``wall_forces_listed`` (the engine's wall loop over the wall list) inlines the geometry and the
-contact-law arithmetic. ``wall_forces`` (every owned element against every wall, through
-``_wall_contact`` and ``resolve_contact``) is its test oracle. On a hopper (cylinder above a cone,
+``wall_forces_listed`` (the engine's wall loop over the candidate list of ``build_wall_list``)
+and ``wall_forces`` (the same loop over every owned element against every wall) must agree: the
+list leaves out only element–wall pairs that are apart. On a hopper (cylinder above a cone,
 a floor plate with an orifice and a finite disk, a disk lid above) filled with
 paired spheres and spheres, body forces, torques, wall history, the exact wall-force expansions,
 wall contact counts and statistics are compared with ``np.array_equal``, for every assignment of
@@ -111,9 +111,9 @@ def _evaluate(sim, listed, totals=True):
         lw = np.zeros(m * nw, np.int64)
         n = build_wall_list(m, sim.elem_pos, sim.elem_radius, sim.wall_type, sim.wall_geom, sim.wall_shift,
                             2.0 * sim.skin, le, lw, hist)
-        wall_forces_listed(le, lw, n, *common, totals)
+        wall_forces_listed(sim._wall_law, le, lw, n, *common, totals)
     else:
-        wall_forces(m, *common)
+        wall_forces(sim._wall_law, m, *common)
         if not totals:
             partials[:] = 0.0
             count[:] = 0

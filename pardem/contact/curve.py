@@ -2,16 +2,19 @@
 
 Users calibrate contact parameters with this: the overlap follows straight
 segments between waypoints, quasi-statically (v_n = 0, so no damping), and
-every sample is evaluated by :func:`pardem.contact.models.normal_force`, the
-very kernel the simulation's contact loops call. When the overlap drops to
+every sample is evaluated by the law's own ``normal`` kernel (``pardem.contact.laws``),
+the very function the simulation's contact loops inline. When the overlap drops to
 zero or below, the contact separates and its state (plastic overlap) is
 dropped, as in the simulation.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-from pardem.contact.models import P_MU, P_N, normal_force
+from pardem.contact.laws import law_of_row
+from pardem.contact.laws.base import P_MU, P_N
 
 
 def overlap_path(waypoints, points_per_segment: int) -> np.ndarray:
@@ -37,6 +40,9 @@ def drive_contact(row, overlaps, m_eff=1.0, r_eff=1.0) -> dict:
     and ``plastic_overlap`` (m).
     """
     row = np.asarray(row, dtype=float)
+    law = law_of_row(row)
+    consts = law.prepare(row)
+    sqrt_m = math.sqrt(m_eff)
     n = len(overlaps)
     force = np.zeros(n)
     limit = np.zeros(n)
@@ -47,7 +53,7 @@ def drive_contact(row, overlaps, m_eff=1.0, r_eff=1.0) -> dict:
         if delta <= 0.0:
             dp = 0.0
             continue
-        fn, base, _kt, dp, br = normal_force(row, float(delta), 0.0, m_eff, r_eff, dp)
+        fn, base, _kt, dp, br = law.normal(consts, float(delta), 0.0, m_eff, sqrt_m, r_eff, dp)
         force[k] = fn
         limit[k] = row[P_MU] * base
         branch[k] = br
