@@ -124,6 +124,42 @@ def _user_error(exc, comm) -> int:
     return 2
 
 
+def _run_failed(exc: BaseException, comm) -> int:
+    """End a run that failed with ``exc`` (not a user error). Failures raised on every rank together
+    (instability, an output failure the ranks agreed on) print one line and return 1. Any other
+    failure may be on this rank only while the others wait in a collective: on several ranks it
+    prints its message and aborts them all (MPI_Abort); on one rank it returns (or re-raises)."""
+    import sys
+    from pardem.engine import InstabilityError
+    from pardem.io.errors import OutputError
+    if isinstance(exc, InstabilityError) or (isinstance(exc, OutputError) and exc.collective):
+        _user_error(exc, comm)
+        return 1
+    code = 1
+    if isinstance(exc, KeyboardInterrupt):     # SIGINT outside the step loop (there it checkpoints)
+        line, code = "interrupted by SIGINT before a checkpoint could be written", 130
+    elif isinstance(exc, SystemExit):
+        line = f"exited with status {exc.code}"
+        code = exc.code if isinstance(exc.code, int) and exc.code else 1
+    elif isinstance(exc, OutputError):         # disk full, no permission, ...: the message names the file
+        line = str(exc)
+    else:
+        import traceback
+        traceback.print_exc()
+        line = f"{type(exc).__name__}: {exc}"
+    if comm.size > 1:
+        print(f"pardem: error on rank {comm.rank}: {line}; aborting all ranks", file=sys.stderr, flush=True)
+        comm.abort(code)
+    if isinstance(exc, (KeyboardInterrupt, OutputError)):
+        print(f"pardem: error: {line}", file=sys.stderr, flush=True)
+        if isinstance(exc, OutputError):       # HDF5 may fail again closing a file that ran out of space
+            import os
+            sys.stdout.flush()
+            os._exit(code)
+        return code
+    raise exc
+
+
 def _cmd_run(args):
     from pardem import config
     from pardem.comm import get_comm
@@ -156,23 +192,13 @@ def _cmd_run(args):
         check_restart_length(args, cfg)
         summary = run_scene(cfg, args.out, steps=args.steps, until=args.until, comm=comm,
                             overwrite=args.overwrite, restart=args.restart)
-    except Interrupted:                        # a protocol checkpointed on SIGTERM/SIGUSR1 (message printed)
+    except Interrupted:                        # a protocol checkpointed on SIGTERM/SIGUSR1/SIGINT (message printed)
         return 75
     except (ValueError, SceneError) as exc:   # ConfigError, InsertionError, SceneError: one line, no traceback
         # raised on every rank alike (validation is deterministic), so all ranks return together
         return _user_error(exc, comm)
-    except Exception as exc:                   # anything else on one rank: print it, end all ranks
-        from pardem.engine import InstabilityError
-        if isinstance(exc, InstabilityError):  # raised collectively on every rank, with step and bodies
-            _user_error(exc, comm)
-            return 1
-        if comm.size > 1:
-            import sys
-            import traceback
-            traceback.print_exc()
-            print(f"pardem: error on rank {comm.rank}; aborting all ranks", file=sys.stderr, flush=True)
-            comm.abort(1)
-        raise
+    except BaseException as exc:               # anything else, KeyboardInterrupt and SystemExit included
+        return _run_failed(exc, comm)
     if comm.rank == 0:
         print(f"pardem: {summary['status']}: {summary['steps']} steps, t = {summary['simulated_time_s']:.6g} s, "
               f"wall {summary['wall_time_s']:.1f} s, {summary['rebuilds']} rebuilds; results in {args.out}")

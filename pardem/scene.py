@@ -11,8 +11,10 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import sys
 import time
+import uuid
 
 import numpy as np
 
@@ -131,6 +133,7 @@ class Scene:
                                  "batch": batch, "rng": np.random.default_rng(seed), "next_time": 0.0,
                                  "fraction": frac})
         self.inserted = 0
+        self.run_id = None       # set by the first checkpoint (pardem.io.checkpoint) or by a restore
 
     def _check_no_overlap(self):
         sim = self.sim
@@ -176,8 +179,10 @@ class Scene:
             self.inserted += n
 
     def checkpoint_state(self) -> dict:
-        """Scene-level state for a checkpoint: pending rainfall insertions and the config fingerprint."""
-        return {"fingerprint": config_fingerprint(self.cfg), "inserted": self.inserted,
+        """Scene-level state for a checkpoint: pending rainfall insertions, the physics sections of the
+        configuration and their fingerprint."""
+        return {"fingerprint": config_fingerprint(self.cfg), "physics": physics_sections(self.cfg),
+                "inserted": self.inserted,
                 "pending": [{"remaining": p["remaining"], "next_time": p["next_time"],
                              "rng": p["rng"].bit_generator.state} for p in self.pending]}
 
@@ -214,11 +219,40 @@ class Progress:
         self.stream.flush()
 
 
+def physics_sections(cfg: dict) -> dict:
+    """The physics of a resolved configuration: everything but run, output, decomposition."""
+    return {k: v for k, v in cfg.items() if k not in ("run", "output", "decomposition")}
+
+
 def config_fingerprint(cfg: dict) -> str:
-    """Hash of the physics of a resolved configuration (everything but run, output, decomposition)."""
+    """Hash of :func:`physics_sections` (a restart is refused when it differs)."""
     import hashlib
-    physics = {k: v for k, v in cfg.items() if k not in ("run", "output", "decomposition")}
-    return hashlib.sha256(to_toml(physics).encode()).hexdigest()[:16]
+    return hashlib.sha256(to_toml(physics_sections(cfg)).encode()).hexdigest()[:16]
+
+
+def first_difference(saved, current, key: str = "") -> str | None:
+    """``KEY: A there, B here`` for the first key (dotted path, list positions as numbers) whose
+    value differs between two JSON-like trees; None when they are equal."""
+    if isinstance(saved, dict) and isinstance(current, dict):
+        for k in list(saved) + [k for k in current if k not in saved]:
+            sub = f"{key}.{k}" if key else str(k)
+            if k not in current:
+                return f"{sub}: {saved[k]!r} in the checkpoint, not set here"
+            if k not in saved:
+                return f"{sub}: not set in the checkpoint, {current[k]!r} here"
+            d = first_difference(saved[k], current[k], sub)
+            if d:
+                return d
+        return None
+    if isinstance(saved, (list, tuple)) and isinstance(current, (list, tuple)) and len(saved) == len(current):
+        for i, (a, b) in enumerate(zip(saved, current)):
+            d = first_difference(a, b, f"{key}.{i}")
+            if d:
+                return d
+        return None
+    same = saved == current or (isinstance(saved, float) and isinstance(current, float)
+                                and math.isnan(saved) and math.isnan(current))
+    return None if same else f"{key}: {saved!r} in the checkpoint, {current!r} here"
 
 
 def run_scene(cfg: dict, out_dir: str, steps=None, until=None, comm=None, overwrite=False, restart=None) -> dict:
@@ -226,9 +260,18 @@ def run_scene(cfg: dict, out_dir: str, steps=None, until=None, comm=None, overwr
 
     ``restart``: a checkpoint (or run directory) to continue from, on any rank count.
     Checkpoints are written every ``output.checkpoint_interval`` steps, every
-    ``output.checkpoint_minutes`` of wall time, and on SIGTERM/SIGUSR1, after
-    which the run ends with status "interrupted"."""
-    from pardem.io.checkpoint import StopSignal, restore_checkpoint, write_checkpoint
+    ``output.checkpoint_minutes`` of wall time, and on SIGTERM/SIGUSR1/SIGINT, after
+    which the run ends with status "interrupted" (no summary.json, so that --restart continues it).
+
+    A fresh run (no ``restart``) removes the outputs of an earlier run in out_dir
+    (:data:`pardem.io.checkpoint.RUN_OUTPUTS`) before its first step; out_dir holding a finished
+    run (summary.json) or checkpoints is refused unless ``overwrite``. A restart drops the
+    snapshots and series rows written after its checkpoint. summary.json is written once every
+    rank has written its final state part; otherwise it says "failed" and what failed, and every
+    rank raises :class:`~pardem.io.errors.OutputError`."""
+    from pardem.io.checkpoint import StopSignal, clear_run_outputs, find_checkpoint, restore_checkpoint, \
+        write_checkpoint
+    from pardem.io.errors import OutputError, writing
     rank = comm.rank if comm is not None else 0
     size = comm.size if comm is not None else 1
     run = cfg["run"]
@@ -239,6 +282,9 @@ def run_scene(cfg: dict, out_dir: str, steps=None, until=None, comm=None, overwr
         raise ConfigError("run.steps: give run.steps or run.until (or --steps/--until)")
     if os.path.exists(os.path.join(out_dir, "summary.json")) and not overwrite:
         raise ConfigError(f"--out {out_dir}: already holds a run (summary.json); use --overwrite or a new directory")
+    if restart is None and not overwrite and find_checkpoint(out_dir) is not None:
+        raise ConfigError(f"--out {out_dir}: holds checkpoints of an unfinished run; continue it with "
+                          f"--restart {out_dir}, or start afresh with --overwrite")
     t_wall = time.perf_counter()
     scene = Scene(cfg, comm)
     sim = scene.sim
@@ -253,9 +299,16 @@ def run_scene(cfg: dict, out_dir: str, steps=None, until=None, comm=None, overwr
     from pardem.check import dt_warning
     warnings = [w for w in [dt_warning(dt, frac)] if w]
     if rank == 0:
+        if restart is None:          # a fresh run: nothing of an earlier run in out_dir may remain
+            clear_run_outputs(out_dir)
+        elif overwrite:              # a restart over a finished run: its summary is no longer true
+            clear_run_outputs(out_dir, names=("summary.json",))
         os.makedirs(out_dir, exist_ok=True)
-        with open(os.path.join(out_dir, "config.resolved.toml"), "w") as fh:
+        with writing(os.path.join(out_dir, "config.resolved.toml")), \
+                open(os.path.join(out_dir, "config.resolved.toml"), "w") as fh:
             fh.write(to_toml(cfg))
+    sim.domain.allgather(None)       # barrier: out_dir is ready on every rank
+    if rank == 0:
         for w in warnings:
             print(f"pardem: warning: {w}", file=sys.stderr)
     t_c = sim.critical_time_step()
@@ -271,9 +324,9 @@ def run_scene(cfg: dict, out_dir: str, steps=None, until=None, comm=None, overwr
     writer = None
     if snap_every:
         from pardem.io.snapshot import SnapshotWriter, sim_series
+        resumed = restart is not None and os.path.exists(os.path.join(out_dir, "output.h5"))
         writer = SnapshotWriter(os.path.join(out_dir, "output.h5"), sim, contacts=out.get("contacts", False),
-                                mode="a" if restart is not None and os.path.exists(
-                                    os.path.join(out_dir, "output.h5")) else "w")
+                                mode="a" if resumed else "w", truncate_after=sim.step_count if resumed else None)
         if restart is None:
             writer.write_snapshot(sim)
     ck_every = out.get("checkpoint_interval", 0)
@@ -340,41 +393,81 @@ def run_scene(cfg: dict, out_dir: str, steps=None, until=None, comm=None, overwr
         "wall_forces_N": {w.name: sim.wall_force[k].tolist() for k, w in enumerate(sim.walls)},
         "warnings": warnings, "restarted_from": restart,
     }
-    write_state_parts(sim, os.path.join(out_dir, "state"))
+    failure = None
+    try:
+        write_state_parts(sim, os.path.join(out_dir, "state"))
+    except OutputError as exc:       # raised on every rank alike: say so in the summary, then fail
+        failure = f"the run ended ({status}) but its final state is incomplete: {exc}"
+        if status != "interrupted":  # an interrupted run keeps no summary, so that --restart continues it
+            status, message = "failed", failure
+            summary.update(status=status, message=message)
     if rank == 0 and status != "interrupted":
-        with open(os.path.join(out_dir, "summary.json"), "w") as fh:
+        with writing(os.path.join(out_dir, "summary.json")), \
+                open(os.path.join(out_dir, "summary.json"), "w") as fh:
             json.dump(summary, fh, indent=2)
+    if failure is not None:
+        raise OutputError(failure, collective=True)
     return summary
 
 
 def write_state_parts(sim, directory: str):
-    """Final state, one part file per rank (owned rows, no gather): ``state/rank<k>.npz``.
+    """Final state, one part file per rank (owned rows, no gather): ``state/rank<k>.npz``. Collective.
 
     Holds ids, positions, velocities, angular velocities and momenta, orientations,
     and the contact history of the touching pairs whose first element is owned (pairs
     merely listed within the skin depend on when the list was built). Read back
-    with :func:`read_state`, which merges the parts in global-id order."""
-    os.makedirs(directory, exist_ok=True)
-    n = sim.n_bodies
-    v = sim.verlet
-    own = (v.pair_i < sim.n_elem_owned) & (sim.pair_overlap > 0) if v is not None else np.zeros(0, bool)
-    np.savez(os.path.join(directory, f"rank{sim.domain.rank}.npz"), size=sim.domain.size,
-             id=sim.body_gid[:n], position=sim.body_pos[:n], velocity=sim.body_vel[:n],
-             angular_velocity=sim.body_omega[:n], angular_momentum=sim.body_angmom[:n],
-             orientation=sim.body_quat[:n],
-             contact_i=v.key_i[own], contact_j=v.key_j[own], contact_history=sim.pair_history[own])
+    with :func:`read_state`, which merges the parts in global-id order. Every part of
+    one write carries the same ``write_id``; parts of an earlier write on more ranks are
+    removed once all parts are written. A rank that cannot write its part makes every rank
+    raise :class:`~pardem.io.errors.OutputError` (collective) naming it."""
+    from pardem.io.errors import OutputError, describe_os_error
+    dom = sim.domain
+    write_id = dom.allgather(uuid.uuid4().hex)[0]            # rank 0's, on every rank
+    path = os.path.join(directory, f"rank{dom.rank}.npz")
+    failure = None
+    try:
+        os.makedirs(directory, exist_ok=True)
+        n = sim.n_bodies
+        v = sim.verlet
+        own = (v.pair_i < sim.n_elem_owned) & (sim.pair_overlap > 0) if v is not None else np.zeros(0, bool)
+        with open(path + ".tmp", "wb") as fh:
+            np.savez(fh, size=dom.size, write_id=write_id,
+                     id=sim.body_gid[:n], position=sim.body_pos[:n], velocity=sim.body_vel[:n],
+                     angular_velocity=sim.body_omega[:n], angular_momentum=sim.body_angmom[:n],
+                     orientation=sim.body_quat[:n],
+                     contact_i=v.key_i[own], contact_j=v.key_j[own], contact_history=sim.pair_history[own])
+        os.replace(path + ".tmp", path)
+    except Exception as exc:         # noqa: BLE001 -- any failure here is reported by every rank
+        failure = f"rank {dom.rank}: {describe_os_error(exc, path) if isinstance(exc, OSError) else exc}"
+    failures = [f for f in dom.allgather(failure) if f]
+    if failures:
+        raise OutputError("could not write the final state: " + "; ".join(failures), collective=True)
+    if dom.rank == 0:                # stale parts of an earlier write on more ranks
+        for name in os.listdir(directory):
+            m = re.fullmatch(r"rank(\d+)\.npz(\.tmp)?", name)
+            if m and int(m.group(1)) >= dom.size:
+                os.remove(os.path.join(directory, name))
 
 
 def read_state(directory: str) -> dict:
     """Merge the part files of :func:`write_state_parts` (a run directory or its ``state/``):
-    bodies sorted by id, contacts by (i, j)."""
+    bodies sorted by id, contacts by (i, j). Reads ``rank0.npz`` .. ``rank<size-1>.npz`` of one
+    write (the size and write id in ``rank0.npz``) and refuses a set that is incomplete or mixed."""
     if os.path.isdir(os.path.join(directory, "state")):
         directory = os.path.join(directory, "state")
-    parts = sorted(f for f in os.listdir(directory) if f.startswith("rank") and f.endswith(".npz"))
-    data = [dict(np.load(os.path.join(directory, f))) for f in parts]
-    if not data or len(data) != int(data[0]["size"]):
-        raise ValueError(f"{directory}: incomplete state ({len(data)} part files)")
-    out = {k: np.concatenate([d[k] for d in data]) for k in data[0] if k != "size"}
+    first = os.path.join(directory, "rank0.npz")
+    if not os.path.isfile(first):
+        raise ValueError(f"{directory}: incomplete state (no rank0.npz)")
+    data = [dict(np.load(first))]
+    size, write_id = int(data[0]["size"]), data[0].get("write_id")
+    for k in range(1, size):
+        p = os.path.join(directory, f"rank{k}.npz")
+        if not os.path.isfile(p):
+            raise ValueError(f"{directory}: incomplete state (rank{k}.npz of {size} parts is missing)")
+        data.append(dict(np.load(p)))
+        if int(data[-1]["size"]) != size or (write_id is not None and data[-1].get("write_id") != write_id):
+            raise ValueError(f"{directory}: incomplete state (rank{k}.npz belongs to another write)")
+    out = {k: np.concatenate([d[k] for d in data]) for k in data[0] if k not in ("size", "write_id")}
     order = np.argsort(out["id"], kind="stable")
     for k in ("id", "position", "velocity", "angular_velocity", "angular_momentum", "orientation"):
         out[k] = out[k][order]

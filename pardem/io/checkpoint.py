@@ -13,15 +13,21 @@ Layout (``format_version`` 1)::
 Writing is atomic: parts and manifest go into ``step….tmp/``, are flushed and
 fsynced, then the directory is renamed; only complete checkpoints carry the
 final name, so a write that dies part-way (killed, disk full) leaves the
-previous checkpoint intact. The last ``keep`` (2) checkpoints are kept.
-Reading verifies the manifest, the version and every part's size and
-checksum before any step, and refuses a truncated or corrupted checkpoint
-with a one-line message.
+previous checkpoint intact. Every manifest carries the ``run_id`` of the run
+that wrote it (made at a fresh start, kept across restarts); the last ``keep``
+(2) checkpoints *of that run* are kept, and checkpoints of other runs in the
+folder are never removed by pruning. Reading verifies the manifest, the
+version and every part's size and checksum before any step, and refuses a
+truncated or corrupted checkpoint with a one-line message that names the
+newest intact checkpoint beside it, if any. A checkpoint written for other
+physics is refused naming the first configuration key that differs (the
+manifest holds the resolved physics sections).
 
-Slurm sends SIGUSR1 (``--signal``) or SIGTERM before a time limit:
-:class:`StopSignal` records it, the run loop agrees on it across ranks (one
-reduction), writes a checkpoint and exits cleanly (status 75). The protocols
-(uniaxial, silo) do the same between two chunks of a stage.
+Slurm sends SIGUSR1 (``--signal``) or SIGTERM before a time limit, a user
+SIGINT (Ctrl-C, ``kill -INT``): :class:`StopSignal` records any of them, the
+run loop agrees on it across ranks (one reduction), writes a checkpoint and
+exits cleanly (status 75). The protocols (uniaxial, silo) do the same between
+two chunks of a stage.
 """
 from __future__ import annotations
 
@@ -30,8 +36,11 @@ import json
 import os
 import shutil
 import signal
+import uuid
 
 import numpy as np
+
+from pardem.io.errors import writing
 
 FORMAT_VERSION = 1
 
@@ -102,6 +111,7 @@ def write_checkpoint(scene, run_dir: str, keep: int = 2, protocol: dict | None =
     arrays, scalars = sim.checkpoint_state()
     scalars["stats"] = [float(x) for x in dom.max(np.asarray(scalars["stats"], dtype=float))]
     scalars["domain_rebuilds"] = int(getattr(dom, "_rebuilds", 0))
+    scalars["domain_migrations"] = int(getattr(dom, "migrations", 0))
     base = os.path.join(run_dir, "checkpoints")
     final = os.path.join(base, f"step{sim.step_count:010d}")
     tmp = final + ".tmp"
@@ -112,20 +122,22 @@ def write_checkpoint(scene, run_dir: str, keep: int = 2, protocol: dict | None =
         os.makedirs(tmp)
     dom.allgather(None)                       # barrier: the temporary directory exists
     part = os.path.join(tmp, f"rank{dom.rank}.npz")
-    with open(part, "wb") as fh:
+    with writing(part), open(part, "wb") as fh:       # a failure leaves step….tmp/, never a checkpoint
         np.savez(fh, **arrays)
         fh.flush()
         os.fsync(fh.fileno())
     digests = dom.allgather((os.path.basename(part), os.path.getsize(part), _sha256(part)))
     if dom.rank == 0:
-        manifest = {"format_version": FORMAT_VERSION, "step": sim.step_count, "time": sim.time,
-                    "ranks": dom.size, "parts": {n: {"bytes": b, "sha256": d} for n, b, d in digests},
+        if getattr(scene, "run_id", None) is None:
+            scene.run_id = uuid.uuid4().hex       # a fresh run: only rank 0 writes and prunes
+        manifest = {"format_version": FORMAT_VERSION, "run_id": scene.run_id, "step": sim.step_count,
+                    "time": sim.time, "ranks": dom.size, "parts": {n: {"bytes": b, "sha256": d} for n, b, d in digests},
                     "scalars": scalars, "scene": scene.checkpoint_state(),
                     "wall_motions": [motion_spec(w.motion) for w in sim.walls]}
         if protocol is not None:
             manifest["protocol"] = protocol
         mpath = os.path.join(tmp, "manifest.json")
-        with open(mpath, "w") as fh:
+        with writing(mpath), open(mpath, "w") as fh:
             json.dump(manifest, fh, default=_json_default)
             fh.flush()
             os.fsync(fh.fileno())
@@ -133,11 +145,44 @@ def write_checkpoint(scene, run_dir: str, keep: int = 2, protocol: dict | None =
             shutil.rmtree(final)
         os.rename(tmp, final)
         _fsync_file(base)
-        done = sorted(d for d in os.listdir(base) if d.startswith("step") and not d.endswith(".tmp"))
-        for old in done[:-keep]:
+        mine = [d for d in _complete(base) if manifest_run_id(os.path.join(base, d)) == scene.run_id]
+        for old in mine[:-keep]:
             shutil.rmtree(os.path.join(base, old))
     dom.allgather(None)                       # barrier: the checkpoint is complete
     return final
+
+
+def _complete(base: str) -> list[str]:
+    """Names of the complete checkpoints in a checkpoints/ folder, oldest step first."""
+    return sorted(d for d in os.listdir(base) if d.startswith("step") and not d.endswith(".tmp"))
+
+
+def manifest_run_id(ck: str) -> str | None:
+    """The ``run_id`` in a checkpoint's manifest; None when it has none or cannot be read."""
+    try:
+        with open(os.path.join(ck, "manifest.json")) as fh:
+            return json.load(fh).get("run_id")
+    except (OSError, ValueError, AttributeError):
+        return None
+
+
+# what pardem writes into a run directory (plain scenes, uniaxial and silo protocols): a fresh
+# run or --overwrite removes exactly these before its first step, nothing else in the directory
+RUN_OUTPUTS = ("checkpoints", "state", "summary.json", "config.resolved.toml", "output.h5", "output.xdmf",
+               "output.rank*.h5", "output.xdmf.tmp*", "series.csv", "loading_series.csv", "fill.json",
+               "flow_function.csv", "levels", "level_*", "plots")
+
+
+def clear_run_outputs(run_dir: str, names=RUN_OUTPUTS):
+    """Remove the outputs of an earlier run from ``run_dir`` (call on one rank, then a barrier):
+    the entries of :data:`RUN_OUTPUTS` (glob patterns), files and folders alike."""
+    import glob
+    for pattern in names:
+        for p in glob.glob(os.path.join(glob.escape(run_dir), pattern)):
+            if os.path.isdir(p) and not os.path.islink(p):
+                shutil.rmtree(p)
+            else:
+                os.remove(p)
 
 
 def latest_checkpoint(path: str) -> str:
@@ -147,7 +192,7 @@ def latest_checkpoint(path: str) -> str:
     base = os.path.join(path, "checkpoints") if os.path.isdir(os.path.join(path, "checkpoints")) else path
     if not os.path.isdir(base):
         raise CheckpointError(f"--restart {path}: no such checkpoint or run directory")
-    done = sorted(d for d in os.listdir(base) if d.startswith("step") and not d.endswith(".tmp"))
+    done = _complete(base)
     if not done:
         raise CheckpointError(f"--restart {path}: no complete checkpoint found")
     return os.path.join(base, done[-1])
@@ -162,8 +207,26 @@ def find_checkpoint(run_dir: str) -> str | None:
 
 
 def read_checkpoint(path: str):
-    """Validate and load a checkpoint: returns (parts, manifest). Refuses bad ones with CheckpointError."""
+    """Validate and load a checkpoint: returns (parts, manifest). Refuses bad ones with CheckpointError,
+    whose message names the newest intact checkpoint older than the bad one (same folder), if any."""
     ck = latest_checkpoint(path)
+    try:
+        return _verified(ck)
+    except CheckpointError as exc:
+        base, name = os.path.split(os.path.normpath(ck))
+        for older in reversed([d for d in _complete(base) if d < name] if os.path.isdir(base) else []):
+            intact = os.path.join(base, older)
+            try:
+                _verified(intact, load=False)
+            except CheckpointError:
+                continue
+            raise CheckpointError(f"{exc}; the newest intact checkpoint is {intact} "
+                                  f"(continue from it with --restart {intact})") from None
+        raise
+
+
+def _verified(ck: str, load: bool = True):
+    """(parts, manifest) of the checkpoint folder ``ck`` after checking it (parts empty without ``load``)."""
     mpath = os.path.join(ck, "manifest.json")
     try:
         with open(mpath) as fh:
@@ -185,8 +248,9 @@ def read_checkpoint(path: str):
             raise CheckpointError(f"{ck}: part {name} is truncated ({os.path.getsize(p)} of {info['bytes']} bytes)")
         if _sha256(p) != info["sha256"]:
             raise CheckpointError(f"{ck}: part {name} is corrupted (checksum mismatch)")
-        with np.load(p) as data:
-            parts.append({k: data[k] for k in data.files})
+        if load:
+            with np.load(p) as data:
+                parts.append({k: data[k] for k in data.files})
     return parts, manifest
 
 
@@ -197,15 +261,21 @@ def restore_checkpoint(scene, path: str, option: str = "--restart", loaded=None)
     Restores the bodies and contact history (Simulation.restore_state), the
     decomposition's rebuild counter, the pending insertions and the walls' motion laws.
     ``loaded``: the (parts, manifest) of :func:`read_checkpoint`, when already read."""
-    from pardem.scene import config_fingerprint
+    from pardem.scene import config_fingerprint, first_difference, physics_sections
     parts, manifest = loaded if loaded is not None else read_checkpoint(path)
     if manifest["scene"].get("fingerprint") != config_fingerprint(scene.cfg):
+        saved = manifest["scene"].get("physics")
+        diff = None if saved is None else first_difference(
+            saved, json.loads(json.dumps(physics_sections(scene.cfg), default=_json_default)))
         raise CheckpointError(f"{option} {path}: the checkpoint was written for a different scene "
-                              f"(its physics sections differ from {scene.cfg.get('_source', 'this configuration')})")
+                              f"(its physics sections differ from this configuration"
+                              f"{': ' + diff if diff else ''})")
     sim = scene.sim
     sim.restore_state(parts, manifest["scalars"])
+    scene.run_id = manifest.get("run_id")
     if hasattr(sim.domain, "_rebuilds"):
         sim.domain._rebuilds = int(manifest["scalars"].get("domain_rebuilds", 0))
+    sim.domain.migrations = int(manifest["scalars"].get("domain_migrations", 0))
     scene.restore_state(manifest["scene"])
     for w, spec in zip(sim.walls, manifest.get("wall_motions", [])):
         w.motion = motion_from_spec(spec, w.motion)
@@ -213,9 +283,10 @@ def restore_checkpoint(scene, path: str, option: str = "--restart", loaded=None)
 
 
 class StopSignal:
-    """Records SIGTERM / SIGUSR1 (what Slurm sends before a time limit) for a clean checkpoint and exit."""
+    """Records SIGTERM / SIGUSR1 (what Slurm sends before a time limit) and SIGINT (Ctrl-C, ``kill -INT``)
+    for a clean checkpoint and exit, on whichever rank they arrive."""
 
-    def __init__(self, signals=(signal.SIGTERM, signal.SIGUSR1)):
+    def __init__(self, signals=(signal.SIGTERM, signal.SIGUSR1, signal.SIGINT)):
         self.received = None
         self._old = {}
         for s in signals:

@@ -107,11 +107,13 @@ import numpy as np
 from h5py import h5fd, h5p, h5s
 
 from pardem import __version__
+from pardem.io.errors import OutputError, writing
 
 FORMAT_VERSION = 1
 NO_PARALLEL_ENV = "PARDEM_NO_PARALLEL_HDF5"
 RUNS_LIMIT = 64          # at most this many row runs per rank: write hyperslabs, else redistribute
 SERIES_CHUNK = 1024
+SPACE_MARGIN = 1 << 19   # bytes that must stay free beyond a snapshot's data (SnapshotWriter._check_space)
 SERIES_STRING = "S64"
 
 # name, dtype, per-row shape, units
@@ -284,6 +286,11 @@ def redistribute_rows(comm, rows: np.ndarray, total: int, arrays: list) -> tuple
     return lo, out
 
 
+def _mpi_max():
+    from mpi4py import MPI
+    return MPI.MAX
+
+
 def _select_block(space, lo: int, n: int, tail: tuple):
     if n == 0:
         space.select_none()
@@ -366,11 +373,14 @@ class SnapshotWriter:
     transfer mode of the mpio path (True: collective, the default; False:
     independent, for benchmarks). ``last_timing`` holds the seconds spent in
     the phases of the last snapshot (rows, exchange, open, metadata, data,
-    close, xdmf; mpio path).
+    close, xdmf; mpio path). ``truncate_after`` (mode "a"; a restart from a checkpoint of that
+    step): snapshots of later steps and the rows of later steps of every series with a ``step``
+    column are dropped first, so the file reads as one uninterrupted run.
+    A write that fails (disk full, ...) raises :class:`~pardem.io.errors.OutputError` naming the file.
     """
 
     def __init__(self, path, sim, contacts=False, mode="w", xdmf=True, body_rows="auto", parallel=None,
-                 collective=True):
+                 collective=True, truncate_after=None):
         if mode not in ("w", "a"):
             raise ValueError(f"SnapshotWriter: mode must be 'w' or 'a', got {mode!r}")
         if body_rows not in BODY_STRATEGIES:
@@ -407,7 +417,12 @@ class SnapshotWriter:
         self.last_timing: dict = {}
         self.entries: list[dict] = []     # per snapshot: index, time, step, bodies, spheres, contacts
         self.last_strategy = None
-        self._init_files(mode, sim)
+        with writing(self.path):
+            self._init_files(mode, sim, truncate_after)
+        if truncate_after is not None and self.rank == 0 and self.xdmf_path is not None:
+            from pardem.io.xdmf import write_xdmf
+            with writing(self.xdmf_path):
+                write_xdmf(self.xdmf_path, os.path.basename(self.path), self.entries)
 
     # ---------------------------------------------------------------- files
     def _open_master(self, mode):
@@ -428,8 +443,34 @@ class SnapshotWriter:
         f.attrs["ranks"] = self.size
         f.attrs["body_order"] = "rank_block" if self.kind == "parts" else "id"
 
-    def _init_files(self, mode, sim):
+    @staticmethod
+    def _truncate(f, step: int, series: bool):
+        """Drop the snapshots of steps after ``step`` and (``series``) the series rows after it."""
+        for name in list(f.get("snapshots", {})):
+            if int(f["snapshots"][name].attrs.get("step", -1)) > step:
+                del f["snapshots"][name]
+        if not series:
+            return
+        for g in f.get("series", {}).values():
+            if "step" not in g:
+                continue
+            n = int(g.attrs.get("length", 0))
+            keep = int(np.count_nonzero(g["step"][:n] <= step))
+            if keep < n:
+                for d in g.values():
+                    d.resize((keep,))
+                g.attrs["length"] = keep
+
+    def _init_files(self, mode, sim, truncate_after=None):
         master = self.kind != "parts" or self.rank == 0
+        if truncate_after is not None and mode == "a" and os.path.exists(self.path):
+            # on rank 0 through the serial driver: an mpio file that shrinks on close makes HDF5 1.10
+            # call MPI_File_set_size on one rank and a barrier on the others (a hang)
+            if self.rank == 0:
+                with h5py.File(self.path, "r+") as f:
+                    self._truncate(f, int(truncate_after), series=True)
+            if self.comm is not None:
+                self.comm.Barrier()
         info = None
         if master:
             if mode == "a" and not os.path.exists(self.path):
@@ -464,6 +505,8 @@ class SnapshotWriter:
                     f.attrs["rank"] = self.rank
                     f.attrs["master"] = os.path.basename(self.path)
                     f.create_group("snapshots")
+                if truncate_after is not None:
+                    self._truncate(f, int(truncate_after), series=False)
             self.comm.Barrier()
         self.entries = info
         self.index = (max(e["index"] for e in info) + 1) if info else 0
@@ -518,22 +561,45 @@ class SnapshotWriter:
         groups = [("", BODY_DATASETS, body_arrays(sim)), ("spheres", SPHERE_DATASETS, sphere_arrays(sim))]
         if self.contacts:
             groups.append(("contacts", CONTACT_DATASETS, contact_arrays(sim)))
+        self._check_space(sum(a.nbytes for _, _, arrs in groups for a in arrs.values()))
         entry = {"index": self.index, "time": float(sim.time), "step": int(sim.step_count)}
         name = f"snapshots/{self.index:06d}"
-        if self.kind == "serial":
-            self._write_serial(name, groups, entry, sim)
-        elif self.kind == "mpio":
-            self._write_mpio(name, groups, entry, sim)
-        else:
-            self._write_parts(name, groups, entry, sim)
+        with writing(self.part_path if self.kind == "parts" else self.path):
+            if self.kind == "serial":
+                self._write_serial(name, groups, entry, sim)
+            elif self.kind == "mpio":
+                self._write_mpio(name, groups, entry, sim)
+            else:
+                self._write_parts(name, groups, entry, sim)
         self.entries.append(entry)
         self.index += 1
         if self.rank == 0 and self.xdmf_path is not None:
             from pardem.io.xdmf import write_xdmf
             t = time.perf_counter()
-            write_xdmf(self.xdmf_path, os.path.basename(self.path), self.entries)
+            with writing(self.xdmf_path):
+                write_xdmf(self.xdmf_path, os.path.basename(self.path), self.entries)
             self.last_timing["xdmf"] = time.perf_counter() - t
         return entry["index"]
+
+    def _check_space(self, local_bytes: int):
+        """Refuse (collectively, before the file is touched) a snapshot that would not fit on the disk.
+
+        HDF5 cannot always close a file cleanly after a write ran out of space, so the free space is
+        checked first: the snapshot's bytes on all ranks plus :data:`SPACE_MARGIN` (metadata, series
+        chunks, the XDMF copy) must be free on the file system of the output file."""
+        need = local_bytes if self.comm is None else self.comm.allreduce(local_bytes)
+        try:
+            st = os.statvfs(os.path.dirname(self.path))
+            free = st.f_bavail * st.f_frsize
+        except OSError:
+            return
+        short = need + SPACE_MARGIN > free
+        if self.comm is not None:
+            short = bool(self.comm.allreduce(int(short), op=_mpi_max()))
+        if short:
+            raise OutputError(f"disk full writing {self.path}: a snapshot needs about {need / 1e6:.2g} MB "
+                              f"and {SPACE_MARGIN / 1e6:.2g} MB to spare, {free / 1e6:.2g} MB are free; "
+                              f"free space, then --restart", collective=True)
 
     @staticmethod
     def _counts(entry, counts):
@@ -680,7 +746,7 @@ class SnapshotWriter:
             row[col] = _series_value(col, v)
         if self.kind == "parts" and self.rank != 0:
             return
-        with self._open_master("r+") as f:
+        with writing(self.path), self._open_master("r+") as f:
             g = f.require_group(f"series/{name}")
             n = int(g.attrs.get("length", 0))
             for col in sorted(set(g.keys()) | set(row)):

@@ -10,7 +10,9 @@ One Domain with up to two grids, each a Temporal collection of Uniform
 
 Heavy data stay in the HDF5 file, referenced as ``<file>.h5:/path`` relative
 to the sidecar (same directory). Snapshots with no rows are left out of that
-grid's collection (a zero-point grid upsets readers). Render the points as
+grid's collection (a zero-point grid upsets readers). The sidecar is rewritten whole after every
+snapshot (and after a restart dropped the snapshots past its checkpoint), through a temporary file
+and a rename, so a failed write leaves the previous one. Render the points as
 spheres with the Point Gaussian representation (Scale Array: radius, Gaussian
 radius 1) or a Glyph filter (scale by radius, factor 2).
 """
@@ -80,8 +82,13 @@ def write_xdmf(xdmf_path: str, h5name: str, entries: list):
     """(Re)write the sidecar atomically (temporary file, then rename)."""
     tree = xdmf_tree(h5name, entries)
     tmp = f"{xdmf_path}.tmp{os.getpid()}"
-    with open(tmp, "wb") as fh:
-        fh.write(b'<?xml version="1.0" encoding="utf-8"?>\n<!DOCTYPE Xdmf SYSTEM "Xdmf.dtd" []>\n')
-        tree.write(fh, encoding="utf-8", xml_declaration=False)
-        fh.write(b"\n")
-    os.replace(tmp, xdmf_path)
+    try:
+        with open(tmp, "wb") as fh:
+            fh.write(b'<?xml version="1.0" encoding="utf-8"?>\n<!DOCTYPE Xdmf SYSTEM "Xdmf.dtd" []>\n')
+            tree.write(fh, encoding="utf-8", xml_declaration=False)
+            fh.write(b"\n")
+        os.replace(tmp, xdmf_path)
+    except OSError:                  # disk full, ...: the previous sidecar stays as it was
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise

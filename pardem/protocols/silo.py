@@ -35,8 +35,8 @@ import numpy as np
 
 from pardem.config import ConfigError, _check_table, _positive, validate
 from pardem.measure import SettleMonitor, kinetic_energy, max_over_mean
-from pardem.protocols.stages import (ProtocolRun, SeriesRecorder, Stage, StageProgress, check_restart_dir,
-                                     drop_checkpoints, ensure_dir)
+from pardem.protocols.stages import (ProtocolRun, SeriesRecorder, Stage, StageProgress, check_restart_dir, ensure_dir,
+                                     part_checkpoint)
 from pardem.walls.walls import MoveUntilForce
 
 SILO = {
@@ -179,10 +179,10 @@ def bulk_density(sim, R, z_bottom, bed_top, d, density, margin=3.0):
 def run_silo(raw: dict, out_dir: str, comm=None, overwrite=False, restart=None) -> dict:
     """``pardem run SILO_PRESET``: fill, settle, (surcharge,) open, discharge; summary and plot.
 
-    On SIGTERM/SIGUSR1 the running stage checkpoints (``OUT/checkpoints``) and every
+    On SIGTERM/SIGUSR1/SIGINT the running stage checkpoints (``OUT/checkpoints``) and every
     rank raises :class:`~pardem.protocols.stages.Interrupted`; ``restart`` (the run
     directory, ``out_dir``) continues from the newest checkpoint, bitwise as if uninterrupted."""
-    from pardem.io.checkpoint import CheckpointError, StopSignal, find_checkpoint
+    from pardem.io.checkpoint import CheckpointError, StopSignal, clear_run_outputs
     from pardem.scene import Scene
     cfg, silo = expand(raw)
     rank = comm.rank if comm is not None else 0
@@ -191,7 +191,7 @@ def run_silo(raw: dict, out_dir: str, comm=None, overwrite=False, restart=None) 
         check_restart_dir(restart, out_dir)
         if os.path.exists(os.path.join(out_dir, "summary.json")):
             raise ConfigError(f"--restart {restart}: the run in {out_dir} is finished (summary.json)")
-        ck = find_checkpoint(out_dir)
+        ck = part_checkpoint(out_dir, restart)
         if ck is None:
             raise CheckpointError(f"--restart {restart}: no checkpoint in {out_dir} to continue from")
     elif os.path.exists(os.path.join(out_dir, "summary.json")) and not overwrite:
@@ -208,7 +208,9 @@ def run_silo(raw: dict, out_dir: str, comm=None, overwrite=False, restart=None) 
         if ck is not None:
             P.restore(ck)
         else:
-            drop_checkpoints(out_dir, rank)
+            if rank == 0:                   # a fresh run: nothing of an earlier run may remain
+                clear_run_outputs(out_dir)
+            sim.domain.allgather(None)      # barrier: cleared before any rank writes
             scene.insert_due()
             s = cfg["simulation"]
             sim.set_time_step(dt=s.get("dt"), fraction=s.get("dt_fraction"))
@@ -313,7 +315,11 @@ def _silo_stages(P: ProtocolRun, cfg: dict, silo: dict, out_dir: str) -> dict:
             ensure_dir(out_dir)                      # every rank (makedirs with exist_ok)
             path = os.path.join(out_dir, "output.h5")
             resumed = "t_open" in discharged and sim.time > discharged["t_open"] and os.path.exists(path)
-            snaps["writer"] = SnapshotWriter(path, sim, mode="a" if resumed else "w")
+            # after a restart: drop the snapshots taken after the checkpoint, keep the cadence
+            snaps["writer"] = SnapshotWriter(path, sim, mode="a" if resumed else "w",
+                                             truncate_after=sim.step_count if resumed else None)
+            if resumed and snaps["writer"].entries:
+                snaps["last"] = snaps["writer"].entries[-1]["step"]
         if snaps["last"] is None or sim.step_count - snaps["last"] >= snap_every:
             snaps["writer"].write_snapshot(sim)
             snaps["last"] = sim.step_count

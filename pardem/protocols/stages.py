@@ -6,7 +6,7 @@ the mould, switch periodicity off, ...), an exit condition evaluated every
 simulated-time budget, a progress estimate for the ETA and a leave action run
 when it ends. :meth:`ProtocolRun.run` advances the simulation, records
 measurements into a :class:`SeriesRecorder`, prints progress on rank 0, and
-checkpoints on SIGTERM/SIGUSR1 so that an interrupted protocol continues
+checkpoints on SIGTERM/SIGUSR1/SIGINT so that an interrupted protocol continues
 mid-stage with ``--restart`` (:class:`ProtocolRun`). A stage that exhausts its budget ends with
 ``StageResult.reason == "time budget"`` and a clear message; one whose run
 becomes unstable ends with ``reason == "unstable"`` and the engine's message
@@ -103,7 +103,7 @@ class StageProgress:
 
 
 class Interrupted(Exception):
-    """A protocol run stopped on SIGTERM/SIGUSR1 after writing a checkpoint; raised on every rank together.
+    """A protocol run stopped on SIGTERM/SIGUSR1/SIGINT after writing a checkpoint; raised on every rank together.
 
     ``pardem run`` turns it into exit status 75 (job scripts requeue on it)."""
 
@@ -134,7 +134,7 @@ class ProtocolRun:
     the chunk the checkpoint preceded, and the continued run takes exactly the
     steps of an uninterrupted one (bitwise, like plain restarts).
 
-    Checkpoints are written on SIGTERM/SIGUSR1 (``stop``, one
+    Checkpoints are written on SIGTERM/SIGUSR1/SIGINT (``stop``, one
     :class:`~pardem.io.checkpoint.StopSignal` per process) -- then every rank raises
     :class:`Interrupted` -- and, if ``output`` asks, every ``checkpoint_interval``
     steps or ``checkpoint_minutes`` of wall time, at the next stage check.
@@ -301,6 +301,20 @@ def check_restart_dir(restart: str, out_dir: str):
     if r != o and not r.startswith(o + os.sep):
         raise ConfigError(f"--restart {restart}: a protocol run continues in its own directory; "
                           f"give --restart {out_dir} (the --out directory)")
+
+
+def part_checkpoint(part_dir: str, restart) -> str | None:
+    """The checkpoint a protocol part in ``part_dir`` continues from on ``--restart``: ``restart``
+    itself when it names one of the part's checkpoints (an older one, when the newest is damaged),
+    else the part's newest; None without ``restart`` or when the part has none."""
+    from pardem.io.checkpoint import find_checkpoint
+    if restart is None:
+        return None
+    r = os.path.realpath(restart)
+    if os.path.dirname(r) == os.path.realpath(os.path.join(part_dir, "checkpoints")) and \
+            os.path.isfile(os.path.join(r, "manifest.json")):
+        return restart
+    return find_checkpoint(part_dir)
 
 
 def drop_checkpoints(run_dir: str, rank: int):

@@ -31,7 +31,7 @@ import numpy as np
 from pardem.config import ConfigError, _check_table, _positive, validate
 from pardem.measure import SettleMonitor, coordination_number, kinetic_energy, potential_energy
 from pardem.protocols.stages import (ProtocolRun, SeriesRecorder, Stage, StageProgress, check_restart_dir,
-                                     drop_checkpoints, ensure_dir)
+                                     drop_checkpoints, ensure_dir, part_checkpoint)
 from pardem.walls.walls import ConstantVelocity, Fixed
 
 UNIAXIAL = {
@@ -594,12 +594,12 @@ def run_uniaxial(raw: dict, out_dir: str, comm=None, level=None, fill_only=False
                  restart=None) -> dict:
     """``pardem run PRESET``: the whole flow function, or only the fill (``fill_only``) or one level.
 
-    On SIGTERM/SIGUSR1 the running stage checkpoints and every rank raises
+    On SIGTERM/SIGUSR1/SIGINT the running stage checkpoints and every rank raises
     :class:`~pardem.protocols.stages.Interrupted`. ``restart`` (the run directory,
     ``out_dir``) continues what is unfinished: a finished fill (``fill.json``) or
     level (``level_K/result.json``) is kept, an interrupted one continues from its
     checkpoint (``checkpoints/`` and ``level_K/checkpoints/``), the rest runs."""
-    from pardem.io.checkpoint import CheckpointError, StopSignal, find_checkpoint
+    from pardem.io.checkpoint import CheckpointError, StopSignal, clear_run_outputs, find_checkpoint
     cfg, uni = expand(raw)
     rank = comm.rank if comm is not None else 0
     size = comm.size if comm is not None else 1
@@ -619,11 +619,15 @@ def run_uniaxial(raw: dict, out_dir: str, comm=None, level=None, fill_only=False
     elif level is None and os.path.exists(summary_path) and not overwrite:
         raise ConfigError(f"--out {out_dir}: already holds a run (summary.json); use --overwrite or a new directory")
     if rank == 0:
+        if restart is None and level is None:     # a fresh run: nothing of an earlier run may remain
+            clear_run_outputs(out_dir)
         ensure_dir(out_dir)
         from pardem.config import to_toml
         with open(os.path.join(out_dir, "config.resolved.toml"), "w") as fh:
             fh.write(to_toml(cfg) + "\n[uniaxial]\n" + "\n".join(
                 f"{k} = {json.dumps(v)}" for k, v in uni.items()) + "\n")
+    if comm is not None:
+        comm.barrier()                         # out_dir is ready on every rank
     stop = StopSignal()
     try:
         if level is None and (restart is None or not os.path.exists(fill_path)):
@@ -744,8 +748,7 @@ def _run_levels(cfg, uni, comm, out_dir, todo, progress, stop, restart, parallel
 
 def _part_restart(part_dir: str, restart, rank: int):
     """The checkpoint a protocol part continues from (None: it starts afresh, dropping stale checkpoints)."""
-    from pardem.io.checkpoint import find_checkpoint
-    ck = find_checkpoint(part_dir) if restart is not None else None
+    ck = part_checkpoint(part_dir, restart)
     if ck is None:
         drop_checkpoints(part_dir, rank)
     return ck
