@@ -23,18 +23,22 @@ of the same command replays the finished evaluations and goes on where it stoppe
     w_i = (sigma_u_meas,i / std_i)**2 where the file gives std_kPa, else 1
 
 (a level the run did not reach or that failed counts as e_i = 1). The compression term
-compares the confined loading curve of the run with the measured one at each measured point:
-``sigma_kPa,porosity`` → e = (porosity_sim - porosity_meas) / porosity_meas at the measured
-stress; ``strain,sigma_kPa`` → e = (sigma_sim - sigma_meas) / max(sigma_meas) at the measured
-strain (the simulated curve is held at its last value beyond its range); RMS_compression is the
-root mean square of those e (0 without ``--compression``).
+compares the confined loading curve of the run with the measured one at each measured point,
+each error divided by the range the measured curve spans: ``sigma_kPa,porosity`` →
+e = (porosity_sim - porosity_meas) / (max - min of porosity_meas) at the measured stress
+(porosity changes by a few hundredths over a curve, so an error relative to the porosity itself
+would hardly count); ``strain,sigma_kPa`` → e = (sigma_sim - sigma_meas) / max(sigma_meas) at the
+measured strain (the simulated curve is held at its last value beyond its range);
+RMS_compression is the root mean square of those e (0 without ``--compression``).
 
 **Search**: ``bayes_opt`` (Bayesian optimisation, a Gaussian-process surrogate with expected
 improvement) in the unit cube of the bounds, on ln J, after a seeded Latin-hypercube design.
 **Best point**: the evaluated point with the lowest surrogate mean (so one lucky seed does not
 win), evaluated again with ``--seeds`` insertion seeds (mean ± sd of J and σ_u). **Uncertainty**:
-the half-widths over which the surrogate's J rises by the seed scatter of J at the best point,
-from the surrogate's curvature there (``2 sd_J H^-1``), and the surrogate's own sd of J.
+the half-width of each parameter over which J rises by the seed scatter of J at the best point
+(sd_J: J cannot tell such parameters apart), from the objective's curvature there (the
+Gauss-Newton Hessian of the residuals of the nearest evaluations, :func:`curvature_uncertainty`),
+and the surrogate's own sd of ln J at the best point.
 """
 from __future__ import annotations
 
@@ -186,7 +190,8 @@ def compression_errors(loading: dict, compression: dict) -> dict:
         e = np.ones_like(y_meas)
     elif compression["form"] == "porosity":
         s, eta = monotone_envelope(loading["sigma_kPa"], loading["porosity"])
-        e = (np.interp(x_meas, s, eta) - y_meas) / y_meas
+        scale = np.ptp(y_meas) if np.ptp(y_meas) > 0 else np.max(y_meas)     # the compaction measured
+        e = (np.interp(x_meas, s, eta) - y_meas) / scale
     else:
         eps, s = monotone_envelope(loading["strain"], loading["sigma_kPa"])
         e = (np.interp(x_meas, eps, s) - y_meas) / np.max(np.abs(y_meas))
@@ -236,11 +241,16 @@ class Evaluation:
         return [w for s in self.sets for w in ("--set", s)]
 
     def load(self) -> dict | None:
-        """The stored result of a finished evaluation (``objective.json``), or None."""
+        """The result of a finished evaluation (``objective.json``), or None. The objective is
+        computed again from the stored σ_u and loading curve, so that a rerun with other measured
+        files (same levels) reuses the runs."""
         p = os.path.join(self.dir, "objective.json")
         if self.result is None and os.path.exists(p):
             with open(p) as fh:
-                self.result = json.load(fh)
+                stored = json.load(fh)
+            loading = ({k: np.array(v) for k, v in stored["loading"].items()} if stored.get("loading")
+                       else read_loading(self.dir))
+            self.record(stored["sigma_u_kPa"], loading, stored.get("filled", self.fill() is not None))
         return self.result
 
     def fill(self) -> dict | None:
@@ -265,12 +275,17 @@ class Evaluation:
             for r in out["levels"]:
                 sigma_u[int(r["level"])] = float(r["sigma_u_kPa"])
         by_level = [sigma_u.get(k, math.nan) for k in range(len(st.levels))]
+        return self.record(by_level, read_loading(self.dir), fill is not None)
+
+    def record(self, by_level: list, loading: dict, filled: bool = True) -> dict:
+        """Store the objective of simulated σ_u per level (kPa, NaN: none) and a loading curve."""
+        st = self.setup
         rows = [by_level[st.levels.index(float(s1))] for s1 in st.measured["sigma1_kPa"]]
-        loading = read_loading(self.dir)
         res = objective(rows, st.measured, loading, st.compression)
-        res.update(params=self.params, seed=self.seed, phase=self.phase, sigma_u_kPa=by_level,
-                   status="ok" if fill is not None and all(math.isfinite(v) for v in by_level) else "failed",
-                   loading=({k: v.tolist() for k, v in loading.items()} if st.compression is not None else None))
+        res.update(params=self.params, seed=self.seed, phase=self.phase, sigma_u_kPa=list(by_level),
+                   status="ok" if filled and all(math.isfinite(v) for v in by_level) else "failed",
+                   filled=bool(filled), loading={k: np.asarray(v).tolist() for k, v in loading.items()})
+        os.makedirs(self.dir, exist_ok=True)
         with open(os.path.join(self.dir, "objective.json"), "w") as fh:
             json.dump(res, fh, indent=1)
         self.result = res
@@ -545,31 +560,37 @@ class Search:
         return np.exp(-np.asarray(mean)), np.asarray(sd)
 
 
-def curvature_uncertainty(search: Search, u_best, spans, dJ: float, h: float = 0.05) -> dict:
-    """Half-widths (parameter units) over which the surrogate J rises by ``dJ`` around ``u_best``:
-    sqrt(diag(2 dJ H^-1)) with H the surrogate's Hessian (central differences, step ``h`` of the
-    unit cube, kept inside it). NaN where H is not positive definite (the objective is flat or
-    not curved there: that parameter is not determined)."""
+def residuals(setup: "Setup", result: dict) -> np.ndarray:
+    """The residual vector r of one evaluation, J = |r|^2: sqrt(w_i / sum w) e_i for the flow
+    function, e_j / sqrt(n) for the n compression points."""
+    w = flow_errors(setup.measured["sigma_u_kPa"], setup.measured)["weights"]
+    r = [np.sqrt(w / w.sum()) * np.asarray(result["flow_errors"])]
+    if result["compression_errors"]:
+        c = np.asarray(result["compression_errors"])
+        r.append(c / math.sqrt(len(c)))
+    return np.concatenate(r)
+
+
+def curvature_uncertainty(setup: "Setup", evals: list, u_best, dJ: float) -> dict:
+    """Half-widths (parameter units) over which J rises by ``dJ`` around the best point, from the
+    objective's curvature there: the residuals of the evaluations nearest to it (at least 2 d + 2)
+    are fitted linearly, r ≈ r0 + G (u - u_best) (u: the unit cube of the bounds), the Gauss-Newton
+    Hessian is H = 2 G^T G, and the half-width of parameter i is sqrt(2 dJ (H^-1)_ii) (the other
+    parameters free). NaN where H is singular (the data do not determine the parameters)."""
     d = len(u_best)
-    u0 = np.clip(np.asarray(u_best, float), h, 1 - h)
-    f = lambda u: float(search.predict(u[None, :])[0][0])      # noqa: E731
-    H = np.zeros((d, d))
-    f0 = f(u0)
-    for i in range(d):
-        for j in range(i, d):
-            ei, ej = np.eye(d)[i] * h, np.eye(d)[j] * h
-            if i == j:
-                H[i, i] = (f(u0 + ei) - 2 * f0 + f(u0 - ei)) / h**2
-            else:
-                H[i, j] = H[j, i] = (f(u0 + ei + ej) - f(u0 + ei - ej) - f(u0 - ei + ej) + f(u0 - ei - ej)) / (4 * h**2)
-    spans = np.asarray(spans, float)
-    try:
-        np.linalg.cholesky(H)
-        cov_u = 2 * dJ * np.linalg.inv(H)
-        half = np.sqrt(np.diag(cov_u)) * spans
-    except np.linalg.LinAlgError:
+    U = np.array([setup.to_unit(e.params) for e in evals])
+    R = np.array([residuals(setup, e.result) for e in evals])
+    near = np.argsort(np.linalg.norm(U - u_best, axis=1), kind="stable")[: max(2 * d + 2, 6)]
+    A = np.hstack([np.ones((len(near), 1)), U[near] - u_best])
+    coef, *_ = np.linalg.lstsq(A, R[near], rcond=None)
+    G = coef[1:].T                                     # (n residuals, d)
+    H = 2 * G.T @ G
+    spans = np.array([hi - lo for lo, hi in setup.bounds])
+    if np.linalg.matrix_rank(H, tol=1e-12 * max(np.abs(H).max(), 1e-300)) < d:
         half = np.full(d, math.nan)
-    return {"half_width": half.tolist(), "hessian_unit": H.tolist(), "dJ": dJ}
+    else:
+        half = np.sqrt(2 * dJ * np.diag(np.linalg.inv(H))) * spans
+    return {"half_width": half.tolist(), "hessian_unit": H.tolist(), "dJ": dJ, "points": len(near)}
 
 
 # ------------------------------------------------------------------ the calibration
@@ -605,7 +626,7 @@ def calibrate(setup: Setup, runner, log=print) -> dict:
     u_best = setup.to_unit(best.params)
     J_best_surr, sd_lnJ = search.predict(u_best[None, :])
     dJ = sd_J if math.isfinite(sd_J) and sd_J > 0 else float(J_best_surr[0] * sd_lnJ[0])
-    unc = curvature_uncertainty(search, u_best, [hi - lo for lo, hi in setup.bounds], dJ)
+    unc = curvature_uncertainty(setup, [e for e in evals if e.result["status"] == "ok"], u_best, dJ)
     result = {
         "keys": setup.keys, "bounds": setup.bounds, "levels_kPa": setup.levels,
         "best": best.params, "best_run_dir": best.dir,

@@ -97,9 +97,11 @@ def test_objective_on_known_data():
     loading = {"sigma_kPa": np.array([1.0, 2.0, 1.5, 4.0, 8.0]), "porosity": np.array([0.6, 0.55, 0.9, 0.5, 0.4]),
                "strain": np.array([0.01, 0.02, 0.03, 0.04, 0.05])}
     comp = {"form": "porosity", "x": np.array([2.0, 6.0]), "y": np.array([0.5, 0.5])}
-    c = cal.compression_errors(loading, comp)
+    c = cal.compression_errors(loading, comp)          # a flat curve: errors relative to its porosity
     assert c["errors"] == pytest.approx([0.1, -0.1])
     assert c["rms"] == pytest.approx(0.1)
+    comp = {"form": "porosity", "x": np.array([2.0, 6.0]), "y": np.array([0.5, 0.4])}
+    assert cal.compression_errors(loading, comp)["errors"] == pytest.approx([0.5, 0.5])   # / the range 0.1
     # stress against strain, normalised by the largest measured stress
     comp = {"form": "stress", "x": np.array([0.02, 0.05]), "y": np.array([2.0, 10.0])}
     assert cal.compression_errors(loading, comp)["errors"] == pytest.approx([0.0, -0.2])
@@ -115,6 +117,77 @@ def test_bounds_and_fit_parsing():
     assert cal.parse_bounds("1e3:5e3, -0.004:-0.001", ["a", "b"]) == [(1000.0, 5000.0), (-0.004, -0.001)]
     with pytest.raises(cal.CalibrationError, match="named twice"):
         cal.parse_fit(raw, "contacts.0.k2,contacts.0.k2", "p.toml")
+
+
+# ---------------------------------------------------------------- the search on a model instead of runs
+
+TRUE = {"contacts.0.k2": 3500.0, "contacts.0.f0": -0.003}
+
+
+def _model_sigma_u(params, seed, levels):
+    """A stand-in for the uniaxial run: σ_u = 1000 |f0| / 3 + 0.1 (k2 / 3500) σ1, with ±1 % seed noise."""
+    a = 1000 * abs(params["contacts.0.f0"]) / 3
+    b = 0.1 * params["contacts.0.k2"] / 3500
+    return [(a + b * s1) * (1 + 0.01 * math.sin(seed)) for s1 in levels]
+
+
+class ModelRunner:
+    """Records each evaluation it is asked to make; ``stop_after`` new ones, it is 'interrupted'."""
+
+    def __init__(self, stop_after=None):
+        self.made = []
+        self.stop_after = stop_after
+
+    def run(self, evals):
+        from pardem.protocols.stages import Interrupted
+        for ev in evals:
+            if ev.load() is not None:
+                continue
+            if self.stop_after is not None and len(self.made) >= self.stop_after:
+                raise Interrupted("stopped", "")
+            self.made.append((tuple(ev.params.values()), ev.seed))
+            ev.record(_model_sigma_u(ev.params, ev.seed, ev.setup.levels), cal.read_loading(ev.dir))
+
+
+def _model_setup(tmp_path, budget=8):
+    levels = [4.0, 8.0]
+    su = _model_sigma_u(TRUE, 0, levels)
+    tmp_path.mkdir(parents=True, exist_ok=True)
+    flow = _write(tmp_path / "model_flow.csv", "sigma1_kPa,sigma_u_kPa\n" + "".join(
+        f"{s1},{v}\n" for s1, v in zip(levels, su)))
+    return cal.Setup(str(TINY), str(flow), None, FIT, "2500:5000,-0.0042:-0.0024", str(tmp_path / "cal"),
+                     budget=budget, seeds=3)
+
+
+def test_search_recovers_a_model_optimum_and_an_interrupted_search_continues(tmp_path):
+    """The whole calibration on a cheap model: it finds the known optimum (bounds not centred on it),
+    repeats the best point with 3 seeds, and a calibration interrupted twice makes exactly the
+    evaluations of an uninterrupted one, with the same result."""
+    setup = _model_setup(tmp_path / "a")
+    whole = ModelRunner()
+    res = cal.calibrate(setup, whole, log=lambda *_: None)
+    assert len(whole.made) == 10 and res["seeds"] == [2024, 2025, 2026]
+    for k, (lo, hi) in zip(setup.keys, setup.bounds):
+        assert abs(res["best"][k] - TRUE[k]) < 0.15 * (hi - lo), (k, res["best"])
+        assert 0 < res["uncertainty_half_width"][k] < (hi - lo)
+    assert res["objective_sd"] > 0 and len(res["sigma_u_kPa_sd"]) == 2
+    rows = (tmp_path / "a" / "cal" / "evaluations.csv").read_text().splitlines()
+    assert len(rows) == 11 and [r.split(",")[1] for r in rows[1:]].count("seed") == 2
+    for name in ("flow_function", "convergence", "objective_pairs"):
+        assert (tmp_path / "a" / "cal" / "plots" / f"{name}.png").stat().st_size > 5000
+
+    from pardem.protocols.stages import Interrupted
+    setup = _model_setup(tmp_path / "b")
+    made = []
+    for stop in (3, 5):
+        part = ModelRunner(stop_after=stop)
+        with pytest.raises(Interrupted):
+            cal.calibrate(setup, part, log=lambda *_: None)
+        made += part.made
+    rest = ModelRunner()
+    again = cal.calibrate(setup, rest, log=lambda *_: None)
+    assert made + rest.made == whole.made                    # nothing made twice, nothing skipped
+    assert again["best"] == res["best"] and again["objective_mean"] == res["objective_mean"]
 
 
 # ---------------------------------------------------------------- end to end on the tiny preset
@@ -170,7 +243,8 @@ def test_rerun_reuses_evaluations_and_continues_a_part(tiny_calibration, tmp_pat
     real = subprocess.Popen
 
     def spy(cmd, *a, **kw):
-        started.append(cmd)
+        if "pardem.cli" in cmd:                  # (other libraries may start processes of their own)
+            started.append(cmd)
         return real(cmd, *a, **kw)
     monkeypatch.setattr(cal.subprocess, "Popen", spy)
     argv = [a if a != str(src) else str(out) for a in argv[1:]]
