@@ -39,9 +39,17 @@ _BY_CONSTS = {law.consts: law for law in LAWS}
 assert len(BY_NAME) == len(BY_ID) == len(_BY_CONSTS) == len(LAWS), "law names, ids and consts must be unique"
 
 
+class UnknownLawError(ValueError):
+    """A parameter row names no registered law (never run as another law's row)."""
+
+
 def law_of_row(row) -> ContactLaw:
-    """The law a parameter row belongs to (KeyError for an unknown id)."""
-    return BY_ID[int(row[P_MODEL])]
+    """The law a parameter row belongs to; :class:`UnknownLawError` for an id no law declares."""
+    law = BY_ID.get(int(row[P_MODEL]))
+    if law is None:
+        raise UnknownLawError(f"parameter row: contact law id {row[P_MODEL]:g} is not registered "
+                              f"(known: {', '.join(f'{k} {v.name}' for k, v in BY_ID.items())})")
+    return law
 
 
 def selector(rows, hoist: bool):
@@ -52,7 +60,7 @@ def selector(rows, hoist: bool):
     rows = [np.asarray(r) for r in rows]
     if hoist and rows and all(np.array_equal(r, rows[0]) for r in rows):
         return law_of_row(rows[0]).prepare(rows[0])
-    ids = {int(r[P_MODEL]) for r in rows}
+    ids = {law_of_row(r).model_id for r in rows}
     present = tuple(law.marker() for law in LAWS if law.model_id in ids)
     return present if present else (LAWS[0].marker(),)
 
