@@ -82,32 +82,137 @@ def fsum_gathered(parts, counts, out, work):
                     finite = False
                 # exact: work holds at most one component per term added, so it never fills up
                 n = expansion_add(work, n, x)
-        if not finite:
-            out[k] = plain
-            continue
-        hi = 0.0
-        if n > 0:
+        out[k] = rounded_expansion(work, n) if finite else plain
+
+
+@njit(cache=True)
+def rounded_expansion(work, n):
+    """The correctly rounded value of the expansion ``work[:n]`` (non-overlapping components in
+    increasing magnitude, as :func:`expansion_add` leaves them): the last step of CPython's
+    ``math.fsum``. ``work`` is not changed; 0.0 for ``n = 0``."""
+    hi = 0.0
+    if n > 0:
+        n -= 1
+        hi = work[n]
+        lo = 0.0
+        while n > 0:
+            x = hi
             n -= 1
-            hi = work[n]
-            lo = 0.0
-            while n > 0:
-                x = hi
-                n -= 1
-                y = work[n]
-                hi = x + y
-                yr = hi - x
-                lo = y - yr
-                if lo != 0.0:
-                    break
-            # round half to even as CPython does: if the remaining tail has the sign of lo,
-            # the exact sum lies beyond the half-way point
-            if n > 0 and ((lo < 0.0 and work[n - 1] < 0.0) or (lo > 0.0 and work[n - 1] > 0.0)):
-                y = lo * 2.0
-                x = hi + y
-                yr = x - hi
-                if y == yr:
-                    hi = x
-        out[k] = hi
+            y = work[n]
+            hi = x + y
+            yr = hi - x
+            lo = y - yr
+            if lo != 0.0:
+                break
+        # round half to even as CPython does: if the remaining tail has the sign of lo,
+        # the exact sum lies beyond the half-way point
+        if n > 0 and ((lo < 0.0 and work[n - 1] < 0.0) or (lo > 0.0 and work[n - 1] > 0.0)):
+            y = lo * 2.0
+            x = hi + y
+            yr = x - hi
+            if y == yr:
+                hi = x
+    return hi
+
+
+# ------------------------------------------------- tree reduction (fixed-size records)
+# A rank's subtotals travel as records [count, plain sum, component 0 .. TREE_WIDTH - 1]: an exact
+# expansion of the subtotal. Two records merge into the canonical expansion of their exact total
+# (c1 = round(S), c2 = round(S - c1), ...; each component is below half an ulp of the one before,
+# so a finite double sum never needs more than 2098 / 53 + 1 = 41 of them), which is what makes a
+# merge exact whatever the tree's shape: every rank count and reduction order ends with the
+# same exact total, rounded once. count -1 marks a non-finite subtotal (then the plain sum is
+# the result, as in fsum_gathered).
+TREE_WIDTH = 48
+RECORD_SIZE = TREE_WIDTH + 2
+_SCRATCH = 2 * TREE_WIDTH + 4
+
+
+@njit(cache=True)
+def records_from_partials(partials, counts, rec):
+    """``rec[k]`` (RECORD_SIZE) from the local expansion ``partials[k, :counts[k]]``."""
+    for k in range(partials.shape[0]):
+        n = counts[k]
+        plain = 0.0
+        finite = True
+        for c in range(n):
+            x = partials[k, c]
+            plain += x
+            if not math.isfinite(x):
+                finite = False
+        rec[k, 1] = plain
+        if not finite or n > TREE_WIDTH:
+            rec[k, 0] = -1.0
+            continue
+        rec[k, 0] = n
+        for c in range(n):
+            rec[k, 2 + c] = partials[k, c]
+        for c in range(n, TREE_WIDTH):
+            rec[k, 2 + c] = 0.0
+
+
+@njit(cache=True)
+def merge_records(src, dst, scratch):
+    """``dst[k]`` := the canonical record of the exact total of ``src[k]`` and ``dst[k]`` (the MPI
+    reduction operator of :meth:`MPIDomain.exact_sums`; commutative and exact, hence associative).
+    ``scratch``: at least 2 TREE_WIDTH + 4 doubles."""
+    for k in range(src.shape[0]):
+        na = int(src[k, 0])
+        nb = int(dst[k, 0])
+        plain = src[k, 1] + dst[k, 1]
+        dst[k, 1] = plain
+        if na < 0 or nb < 0:
+            dst[k, 0] = -1.0
+            continue
+        if na == 0:
+            continue
+        n = 0
+        for c in range(na):
+            n = expansion_add(scratch, n, src[k, 2 + c])
+        for c in range(nb):
+            n = expansion_add(scratch, n, dst[k, 2 + c])
+        m = 0
+        ok = True
+        while True:
+            c = rounded_expansion(scratch, n)
+            if not math.isfinite(c):
+                ok = False
+                break
+            if c == 0.0:
+                if m == 0:             # an exact zero keeps the sign IEEE addition gives it
+                    dst[k, 2] = c
+                    m = 1
+                break
+            if m == TREE_WIDTH:        # cannot happen for finite values (see above)
+                ok = False
+                break
+            dst[k, 2 + m] = c
+            m += 1
+            n = expansion_add(scratch, n, -c)      # exact: the remainder S - c
+        if not ok:
+            dst[k, 0] = -1.0
+            continue
+        for c in range(m // 2):                    # increasing magnitude, as expansion_add keeps them
+            t = dst[k, 2 + c]
+            dst[k, 2 + c] = dst[k, 1 + m - c]
+            dst[k, 1 + m - c] = t
+        for c in range(m, TREE_WIDTH):
+            dst[k, 2 + c] = 0.0
+        dst[k, 0] = m
+
+
+@njit(cache=True)
+def record_totals(rec, out, scratch):
+    """``out[k]``: the correctly rounded total of record ``rec[k]`` (its plain sum if non-finite)."""
+    for k in range(rec.shape[0]):
+        n = int(rec[k, 0])
+        if n < 0:
+            out[k] = rec[k, 1]
+            continue
+        m = 0
+        for c in range(n):
+            m = expansion_add(scratch, m, rec[k, 2 + c])
+        out[k] = rounded_expansion(scratch, m)
 
 
 def fsum_expansions(expansions) -> float:

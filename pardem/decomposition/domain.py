@@ -16,7 +16,11 @@ bodies whose centre of mass lies in its subdomain. At a rebuild:
    rank as a read-only copy.
 
 Between rebuilds only the ghost state (position, velocity, angular velocity,
-orientation) is refreshed, with one ``Alltoallv``. Pairs crossing a boundary
+orientation) is refreshed. Every exchange is with the neighbouring subdomains only
+(:func:`neighbour_ranks`), point to point, in typed buffers (:func:`encode_rows`, no pickle);
+migration, whose destinations are arbitrary after a rebalance, sends only where bodies go
+(:meth:`MPIDomain._sparse_exchange`). Exact sums are one ``Allreduce`` over a merging operator
+(a tree). ``MPIDomain.counters`` counts what each rank sends (counters.py). Pairs crossing a boundary
 are computed on both sides ("newton off"), so no force is ever sent back.
 Periodic images are found by the minimum-image neighbour search, on one rank
 and across ranks alike: a ghost carries the owner's wrapped coordinates.
@@ -39,7 +43,8 @@ from numba import njit
 from pardem.config import BALANCE_BY
 from pardem.decomposition.counters import BALANCE, GHOST_BUILD, MIGRATION, REDUCTIONS, REFRESH, CommCounters
 from pardem.engine import MAX_MEMBERS, SceneError
-from pardem.exact_sum import exact_sum_local, fsum_expansions, fsum_gathered
+from pardem.exact_sum import (EXPANSION_SIZE, RECORD_SIZE, TREE_WIDTH, expansion_of, merge_records,
+                               record_totals, records_from_partials)
 
 GHOST_STATE_COLUMNS = 13  # pos 3, vel 3, omega 3, quat 4
 
@@ -186,6 +191,132 @@ def body_pair_ends(sim) -> np.ndarray:
     return np.bincount(sim.elem_body[: sim.n_elem_owned], weights=elem_ends, minlength=n).astype(np.int64)
 
 
+TAG_MIGRATION, TAG_GHOSTS, TAG_REFRESH = 2401, 2402, 2403    # point-to-point tags of the exchanges
+
+
+def _slab_gap(lo, hi, lo2, hi2, length, periodic) -> float:
+    """Gap (m) between the intervals [lo, hi] and [lo2, hi2] on one axis, periodic images included."""
+    shifts = (-length, 0.0, length) if periodic else (0.0,)
+    return min(max(0.0, lo2 + s - hi, lo - hi2 - s) for s in shifts)
+
+
+def neighbour_ranks(cuts, grid, rank: int, periodic, box_lo, box_hi, reach: float) -> np.ndarray:
+    """Ranks (ascending, this one left out) whose subdomain comes within ``reach`` (m) of this
+    rank's, periodic images included. Symmetric (the same gap seen from either side), so two
+    ranks agree on whether they exchange. Work per axis is the grid's extent on that axis; no
+    communication (every rank holds the cut planes)."""
+    coords = np.unravel_index(rank, grid)
+    gaps = []
+    for a in range(3):
+        c = cuts[a]
+        me = coords[a]
+        length = float(box_hi[a] - box_lo[a])
+        near = {}
+        for k in range(grid[a]):
+            i, j = min(k, me), max(k, me)        # the same operations on both ranks: symmetric bits
+            g = 0.0 if k == me else _slab_gap(c[i], c[i + 1], c[j], c[j + 1], length, periodic[a])
+            if g < reach:
+                near[k] = g
+        gaps.append(near)
+    out = set()
+    for kx, gx in gaps[0].items():
+        for ky, gy in gaps[1].items():
+            for kz, gz in gaps[2].items():
+                if gx * gx + gy * gy + gz * gz < reach * reach:
+                    out.add(int(np.ravel_multi_index((kx, ky, kz), grid)))
+    out.discard(int(rank))
+    return np.array(sorted(out), np.int64)
+
+
+def row_layout(sim, with_history: bool, hist=None) -> list:
+    """The fields of a body exchange, in order: (key, dtype, shape of one row, which count: 0 bodies,
+    1 elements, 2 history rows), from this rank's own arrays (every rank has the same dtypes and
+    row shapes). ``hist``: the pair-history rows migrating with the bodies (None: ghosts)."""
+    empty = sim.pack_bodies(np.zeros(0, np.int64), with_history=with_history)
+    if hist is not None:
+        empty["hist_i"] = np.zeros(0, np.int64)
+        empty["hist_j"] = np.zeros(0, np.int64)
+        empty["hist"] = np.zeros((0,) + hist.shape[1:], hist.dtype)
+    out = []
+    for key in sorted(empty):
+        kind = 0 if key.startswith("body_") else 2 if key.startswith("hist") else 1
+        out.append((key, empty[key].dtype, empty[key].shape[1:], kind))
+    return out
+
+
+_HEADER = 3      # int64: bodies, elements, history rows
+
+
+def encode_rows(packed: dict, layout) -> np.ndarray:
+    """``packed`` (arrays by key, as :meth:`Simulation.pack_bodies` returns them, plus history) as one
+    uint8 buffer: a header of the three row counts, then each field's bytes in ``layout`` order."""
+    counts = np.zeros(_HEADER, np.int64)
+    for key, _, _, kind in layout:
+        counts[kind] = packed[key].shape[0]
+    parts = [counts.view(np.uint8)]
+    for key, dtype, _, _ in layout:
+        parts.append(np.ascontiguousarray(packed[key], dtype=dtype).reshape(-1).view(np.uint8))
+    return np.concatenate(parts)
+
+
+def decode_rows(buf: np.ndarray, layout) -> dict:
+    """The inverse of :func:`encode_rows` (arrays copied out of ``buf``)."""
+    counts = buf[: 8 * _HEADER].view(np.int64)
+    at = 8 * _HEADER
+    out = {}
+    for key, dtype, shape, kind in layout:
+        n = int(counts[kind]) * int(np.prod(shape, dtype=np.int64))
+        size = n * np.dtype(dtype).itemsize
+        out[key] = buf[at: at + size].copy().view(dtype).reshape((int(counts[kind]),) + tuple(shape))
+        at += size
+    if at != buf.size:
+        raise RuntimeError(f"decomposition: a body exchange of {buf.size} bytes does not match its layout ({at})")
+    return out
+
+
+_MPI_OBJECTS = {}
+
+
+def _contiguous(n: int):
+    """The MPI datatype of ``n`` consecutive doubles, committed once: a reduction operator then
+    always receives whole records (MPI may split a buffer between elements of its datatype)."""
+    key = ("doubles", n)
+    if key not in _MPI_OBJECTS:
+        _MPI_OBJECTS[key] = MPI.DOUBLE.Create_contiguous(n).Commit()
+    return _MPI_OBJECTS[key]
+
+
+def _record_type():
+    """The MPI datatype of one exact-sum record (RECORD_SIZE doubles)."""
+    return _contiguous(RECORD_SIZE)
+
+
+def _merge_op():
+    """The commutative MPI operator merging exact-sum records (:func:`pardem.exact_sum.merge_records`)."""
+    if "merge" not in _MPI_OBJECTS:
+        scratch = np.empty(2 * TREE_WIDTH + 4)
+
+        def merge(inbuf, inoutbuf, datatype):
+            src = np.frombuffer(inbuf, np.float64).reshape(-1, RECORD_SIZE)
+            dst = np.frombuffer(inoutbuf, np.float64).reshape(-1, RECORD_SIZE)
+            merge_records(src, dst, scratch)
+        _MPI_OBJECTS["merge"] = MPI.Op.Create(merge, commute=True)
+    return _MPI_OBJECTS["merge"]
+
+
+def _max_sum_op():
+    """MPI operator on vectors of 2k doubles: maximum of the first k, sum of the last k."""
+    if "max_sum" not in _MPI_OBJECTS:
+        def max_sum(inbuf, inoutbuf, datatype):
+            a = np.frombuffer(inbuf, np.float64)
+            b = np.frombuffer(inoutbuf, np.float64)
+            k = a.size // 2
+            np.maximum(a[:k], b[:k], out=b[:k])
+            b[k:] += a[k:]
+        _MPI_OBJECTS["max_sum"] = MPI.Op.Create(max_sum, commute=True)
+    return _MPI_OBJECTS["max_sum"]
+
+
 def _pickled_bytes(objs) -> int:
     """Bytes of the pickles of the objects that are not None (what a pickled exchange sends)."""
     return sum(len(pickle.dumps(o, protocol=pickle.HIGHEST_PROTOCOL)) for o in objs if o is not None)
@@ -207,10 +338,15 @@ class LoadRecord:
         self.step = None             # step of the last sample
 
     def add(self, step: int, counts) -> None:
+        """``counts``: (owned bodies, listed pairs) of every rank."""
+        c = np.asarray(counts, dtype=float)
+        c = np.column_stack([c, c.sum(axis=1)])
+        self.add_extremes(step, c.max(axis=0), c.mean(axis=0))
+
+    def add_extremes(self, step: int, maxima, means) -> None:
+        """The same from the maxima and means over ranks of (bodies, pairs, bodies + pairs)."""
         if self.step is not None and step > self.step:
-            c = np.asarray(counts, dtype=float)
-            c = np.column_stack([c, c.sum(axis=1)])
-            self.sums += (step - self.step) * np.column_stack([c.max(axis=0), c.mean(axis=0)]).ravel()
+            self.sums += (step - self.step) * np.column_stack([maxima, means]).ravel()
         self.step = step
 
     def report(self, times, balances: int, balance_every: int) -> dict:
@@ -260,6 +396,8 @@ class MPIDomain:
         self.load = LoadRecord()
         self.send_idx = [np.zeros(0, np.int64)] * self.size
         self.recv_counts = [0] * self.size
+        self.neighbours = np.zeros(0, np.int64)   # ranks exchanged with at ghost builds and refreshes
+        self._refresh_reqs = []
         self.cost_factors = np.ones(self.size)   # balance_by = "time": see rank_cost_factors
         self._busy_mark = self._comm_mark = 0.0
 
@@ -308,18 +446,20 @@ class MPIDomain:
     def before_rebuild(self, sim):
         self.halo = sim.ghost_layer()
         self._rebuilds += 1
-        counts = self._gather_load(sim, self.interval_compute_s(sim))   # the interval that ends here
+        compute_s = self.interval_compute_s(sim)       # the interval that ends here
+        maxima, means = self._load_extremes(sim, compute_s)
         if self.balance_every > 0:
             due = (self._rebuilds - 1) % self.balance_every == 0
-            work = [b + p for b, p, _ in counts]
             if self.balance_by == "time":
+                # each rank's cost factor: the one place that needs every rank's numbers (allgather)
+                counts = self._gather_load(sim, compute_s)
                 times = [c for _, _, c in counts]
-                self.cost_factors = rank_cost_factors(times, work)
-                skewed = max(times) > TIME_REBALANCE_ABOVE * (sum(times) / len(times))
+                self.cost_factors = rank_cost_factors(times, [b + p for b, p, _ in counts])
+                skewed = max(times) > TIME_REBALANCE_ABOVE * (sum(times) / len(times))   # same bits everywhere
             else:
-                load = work if self.balance_by == "work" else [b for b, _, _ in counts]
+                k = 2 if self.balance_by == "work" else 0
                 # also whenever the load drifted out of balance (a settling fill, a compacting bed)
-                skewed = max(load) > REBALANCE_ABOVE * (sum(load) / len(load))
+                skewed = maxima[k] > REBALANCE_ABOVE * means[k]
             if due or skewed:
                 self.balance(sim)
         for a in range(3):
@@ -355,13 +495,67 @@ class MPIDomain:
             self.cuts[a] = balanced_cuts(counts, edges, parts, self.halo, shares)
         self.balances += 1
 
+    # ---------------------------------------------------------- exchanges
+    def _neighbour_exchange(self, sends: dict, tag: int, phase: int) -> list:
+        """One byte buffer to every neighbour (``sends[r]``, possibly a bare header) and one from
+        each: [(source, buffer)] in rank order. Point-to-point only."""
+        t0 = time.perf_counter()
+        reqs = []
+        for r in self.neighbours:
+            buf = sends[r]
+            reqs.append(self.comm.Isend([buf, MPI.BYTE], dest=int(r), tag=tag))
+            self.counters.send(phase, buf.nbytes)
+        out = []
+        status = MPI.Status()
+        for r in self.neighbours:
+            self.comm.Probe(source=int(r), tag=tag, status=status)
+            buf = np.empty(status.Get_count(MPI.BYTE), np.uint8)
+            self.comm.Recv([buf, MPI.BYTE], source=int(r), tag=tag)
+            out.append((int(r), buf))
+        MPI.Request.Waitall(reqs)
+        self.comm_time_s += time.perf_counter() - t0
+        return out
+
+    def _sparse_exchange(self, sends: dict, tag: int, phase: int) -> list:
+        """Byte buffers to any ranks (``sends``: rank -> buffer; nothing is sent to the others), and
+        whatever other ranks sent here: [(source, buffer)] in rank order. The non-blocking consensus
+        of Hoefler et al. (synchronous sends, then a non-blocking barrier once they are matched):
+        messages only where there is data, plus one barrier (O(log P)), whoever the destinations."""
+        t0 = time.perf_counter()
+        reqs = []
+        for r, buf in sends.items():
+            reqs.append(self.comm.Issend([buf, MPI.BYTE], dest=int(r), tag=tag))
+            self.counters.send(phase, buf.nbytes)
+        out = []
+        status = MPI.Status()
+        barrier = None
+        while True:
+            if self.comm.Iprobe(source=MPI.ANY_SOURCE, tag=tag, status=status):
+                src = status.Get_source()
+                buf = np.empty(status.Get_count(MPI.BYTE), np.uint8)
+                self.comm.Recv([buf, MPI.BYTE], source=src, tag=tag)
+                out.append((src, buf))
+            elif barrier is None:
+                if MPI.Request.Testall(reqs):
+                    barrier = self.comm.Ibarrier()
+            elif barrier.Test():
+                break
+        self.counters.collective(phase, 0, grows_with_p=False)
+        self.comm_time_s += time.perf_counter() - t0
+        out.sort(key=lambda sb: sb[0])
+        return out
+
     # ---------------------------------------------------------- migration
     def migrate(self, sim, key_i, key_j, hist):
-        """Send bodies that left this subdomain, with their contact history; return merged history."""
+        """Send bodies that left this subdomain, with their contact history; return merged history.
+
+        Typed byte buffers (:func:`encode_rows`), sent only to the ranks that receive bodies
+        (:meth:`_sparse_exchange`: after a rebalance a body can land anywhere)."""
         n = sim.n_bodies
         dest = self.owner_of(sim.body_pos[:n]) if n else np.zeros(0, np.int64)
         leaving = dest != self.rank
-        sends = [None] * self.size
+        layout = row_layout(sim, True, hist)
+        sends = {}
         if leaving.any():
             kb_i = key_i // MAX_MEMBERS
             kb_j = key_j // MAX_MEMBERS
@@ -373,22 +567,21 @@ class MPIDomain:
                 packed["hist_i"] = key_i[rows]
                 packed["hist_j"] = key_j[rows]
                 packed["hist"] = hist[rows]
-                sends[int(r)] = packed
-        t0 = time.perf_counter()
-        recv = self.comm.alltoall(sends)
-        self.comm_time_s += time.perf_counter() - t0
-        self.counters.collective(MIGRATION, _pickled_bytes(sends), grows_with_p=True,
-                                 messages=sum(p is not None for p in sends))
+                sends[int(r)] = encode_rows(packed, layout)
+                del packed
+        recv = self._sparse_exchange(sends, TAG_MIGRATION, MIGRATION)
+        del sends
         moved = int(leaving.sum())
         if moved:
             sim.keep_owned(~leaving)
         parts_i, parts_j, parts_h = [key_i], [key_j], [hist]
-        for p in recv:
-            if p is not None:
-                sim.append_packed(p)
-                parts_i.append(p["hist_i"])
-                parts_j.append(p["hist_j"])
-                parts_h.append(p["hist"])
+        for _, buf in recv:
+            p = decode_rows(buf, layout)
+            sim.append_packed(p)
+            parts_i.append(p["hist_i"])
+            parts_j.append(p["hist_j"])
+            parts_h.append(p["hist"])
+        del recv
         t0 = time.perf_counter()
         self.migrations += self.comm.allreduce(moved, op=MPI.SUM)
         self.comm_time_s += time.perf_counter() - t0
@@ -406,50 +599,74 @@ class MPIDomain:
 
     # -------------------------------------------------------------- ghosts
     def build_ghosts(self, sim):
-        """Send copies of owned bodies within the ghost layer of other subdomains."""
+        """Send copies of owned bodies within the ghost layer of other subdomains: to each neighbour
+        (:attr:`neighbours`, the subdomains within two ghost layers, periodic images included) one
+        typed buffer; then set up the per-step refresh."""
+        self.neighbours = neighbour_ranks(self.cuts, self.grid, self.rank, sim.periodic, self.box_lo, self.box_hi,
+                                          2.0 * self.halo)
         m = sim.n_elem_owned
         epos = sim.elem_pos[:m]
-        sends = [None] * self.size
+        layout = row_layout(sim, False)
+        sends = {}
         self.send_idx = [np.zeros(0, np.int64)] * self.size
-        for r in range(self.size):
-            if r == self.rank or m == 0:
-                continue
-            lo, hi = self.box_of(r)
-            near = box_distance(epos, lo, hi, self.box_lo, self.box_hi, sim.periodic) < self.halo
-            if not near.any():
-                continue
-            bodies = np.unique(sim.elem_body[:m][near])
+        for r in self.neighbours:
+            bodies = np.zeros(0, np.int64)
+            if m:
+                lo, hi = self.box_of(r)
+                near = box_distance(epos, lo, hi, self.box_lo, self.box_hi, sim.periodic) < self.halo
+                if near.any():
+                    bodies = np.unique(sim.elem_body[:m][near])
             self.send_idx[r] = bodies
-            sends[r] = sim.pack_bodies(bodies, with_history=False)
-        t0 = time.perf_counter()
-        recv = self.comm.alltoall(sends)
-        self.comm_time_s += time.perf_counter() - t0
-        self.counters.collective(GHOST_BUILD, _pickled_bytes(sends), grows_with_p=True,
-                                 messages=sum(p is not None for p in sends))
-        self.recv_counts = [0 if p is None else len(p["body_gid"]) for p in recv]
-        for p in recv:
-            if p is not None:
+            sends[int(r)] = encode_rows(sim.pack_bodies(bodies, with_history=False), layout)
+        recv = self._neighbour_exchange(sends, TAG_GHOSTS, GHOST_BUILD)
+        del sends
+        self.recv_counts = [0] * self.size
+        for r, buf in recv:
+            p = decode_rows(buf, layout)
+            self.recv_counts[r] = len(p["body_gid"])
+            if self.recv_counts[r]:
                 sim.append_ghosts(p)
-        self._send_counts = np.array([len(ix) for ix in self.send_idx], np.int64) * GHOST_STATE_COLUMNS
-        self._recv_counts = np.array(self.recv_counts, np.int64) * GHOST_STATE_COLUMNS
-        self._send_displ = np.concatenate([[0], np.cumsum(self._send_counts)[:-1]])
-        self._recv_displ = np.concatenate([[0], np.cumsum(self._recv_counts)[:-1]])
-        self._send_all = np.concatenate(self.send_idx).astype(np.int64) if self.size else np.zeros(0, np.int64)
+        del recv
+        self._setup_refresh()
+
+    def _setup_refresh(self):
+        """Persistent point-to-point requests of the ghost refresh: one send per neighbour with
+        ghosts of ours, one receive per neighbour whose ghosts we hold (both sides know the counts
+        from the build), into fixed slices of one send and one receive buffer."""
+        for req in getattr(self, "_refresh_reqs", []):
+            req.Free()
+        sends = [r for r in self.neighbours if len(self.send_idx[r])]
+        recvs = [r for r in self.neighbours if self.recv_counts[r]]
+        self._send_all = np.concatenate([self.send_idx[r] for r in sends]).astype(np.int64) if sends \
+            else np.zeros(0, np.int64)
         self._sendbuf = np.empty((len(self._send_all), GHOST_STATE_COLUMNS))
         self._recvbuf = np.empty((int(sum(self.recv_counts)), GHOST_STATE_COLUMNS))
-        self._refresh_messages = int(np.count_nonzero(self._send_counts))
+        reqs = []
+        at = 0
+        for r in sends:
+            k = len(self.send_idx[r])
+            reqs.append(self.comm.Send_init([self._sendbuf[at:at + k], MPI.DOUBLE], dest=int(r), tag=TAG_REFRESH))
+            at += k
+        at = 0
+        for r in recvs:                   # ghost rows were appended in this (rank) order
+            k = self.recv_counts[r]
+            reqs.append(self.comm.Recv_init([self._recvbuf[at:at + k], MPI.DOUBLE], source=int(r), tag=TAG_REFRESH))
+            at += k
+        self._refresh_reqs = reqs
+        self._refresh_messages = len(sends)
 
     def refresh_ghosts(self, sim):
-        """Overwrite ghost rows with their owners' current state (one Alltoallv)."""
+        """Overwrite ghost rows with their owners' current state: persistent point-to-point messages
+        to and from the neighbours only (no collective)."""
         buf = self._sendbuf
         pack_ghost_state(self._send_all, sim.body_pos, sim.body_vel, sim.body_omega, sim.body_quat, buf)
-        rb = self._recvbuf
         t0 = time.perf_counter()
-        self.comm.Alltoallv([buf, self._send_counts, self._send_displ, MPI.DOUBLE],
-                            [rb, self._recv_counts, self._recv_displ, MPI.DOUBLE])
+        if self._refresh_reqs:
+            MPI.Prequest.Startall(self._refresh_reqs)
+            MPI.Request.Waitall(self._refresh_reqs)
         self.comm_time_s += time.perf_counter() - t0
-        self.counters.collective(REFRESH, buf.nbytes, grows_with_p=True, messages=self._refresh_messages)
-        unpack_ghost_state(rb, sim.n_bodies, sim.body_pos, sim.body_vel, sim.body_omega, sim.body_quat)
+        self.counters.send(REFRESH, buf.nbytes, self._refresh_messages)
+        unpack_ghost_state(self._recvbuf, sim.n_bodies, sim.body_pos, sim.body_vel, sim.body_omega, sim.body_quat)
 
     # ---------------------------------------------------------- reductions
     def _allreduce(self, x, op):
@@ -474,23 +691,26 @@ class MPIDomain:
         return self._allreduce(x, MPI.SUM)
 
     def exact_sum(self, values) -> float:
-        local = exact_sum_local(values)
-        self.counters.collective(REDUCTIONS, local.nbytes, grows_with_p=True)
-        return fsum_expansions(self.comm.allgather(local))
+        """The correctly rounded sum of ``values`` over all ranks (the same bits as one rank's
+        ``math.fsum``), by :meth:`exact_sums`."""
+        partials = np.zeros((1, EXPANSION_SIZE))
+        count = np.array([expansion_of(np.ascontiguousarray(values, dtype=np.float64).ravel(), partials[0])])
+        return float(self.exact_sums(partials, count)[0]) + 0.0      # math.fsum gives +0.0 for a zero sum
 
     def exact_sums(self, partials: np.ndarray, counts: np.ndarray) -> np.ndarray:
-        """Totals of several quantities whose local expansions are ``partials[k, :counts[k]]`` (one Allgather)."""
-        q, width = partials.shape
-        send = np.empty((q, width + 1))
-        send[:, :width] = partials
-        send[:, width] = counts
-        recv = np.empty((self.size, q, width + 1))
+        """Totals of several quantities whose local expansions are ``partials[k, :counts[k]]``: one
+        ``Allreduce`` whose operator merges fixed-size exact records (:func:`merge_records`), a tree
+        of O(log P) steps; exact merges make the result that of one rank, bit for bit."""
+        q = partials.shape[0]
+        send = np.empty((q, RECORD_SIZE))
+        records_from_partials(partials, counts, send)
+        recv = np.empty_like(send)
         t0 = time.perf_counter()
-        self.comm.Allgather(send, recv)
+        self.comm.Allreduce([send, q, _record_type()], [recv, q, _record_type()], op=_merge_op())
         self.comm_time_s += time.perf_counter() - t0
-        self.counters.collective(REDUCTIONS, send.nbytes, grows_with_p=True)
+        self.counters.collective(REDUCTIONS, send.nbytes, grows_with_p=False)
         out = np.empty(q)
-        fsum_gathered(recv[:, :, :width], recv[:, :, width].astype(np.int64), out, np.empty(self.size * width))
+        record_totals(recv, out, np.empty(2 * TREE_WIDTH + 4))
         return out
 
     def allgather(self, obj) -> list:
@@ -509,19 +729,33 @@ class MPIDomain:
         self._busy_mark, self._comm_mark = busy, comm
         return max(out, 0.0)
 
+    def _load_extremes(self, sim, compute_s: float = 0.0):
+        """Maxima and means over ranks of (owned bodies, listed pairs, bodies + pairs, ``compute_s``),
+        added to :attr:`load`: one ``Allreduce`` of 8 numbers (:func:`_max_sum_op`), O(log P)."""
+        b = float(sim.n_bodies)
+        p = float(sim.verlet.n) if sim.verlet is not None else 0.0
+        local = np.array([b, p, b + p, float(compute_s)] * 2)
+        out = np.empty(8)
+        t0 = time.perf_counter()
+        self.comm.Allreduce([local, 1, _contiguous(8)], [out, 1, _contiguous(8)], op=_max_sum_op())
+        self.comm_time_s += time.perf_counter() - t0
+        self.counters.collective(BALANCE, local.nbytes, grows_with_p=False)
+        maxima, means = out[:4], out[4:] / self.size      # integer counts: exact sums (compute_s: not)
+        self.load.add_extremes(sim.step_count, maxima[:3], means[:3])
+        return maxima, means
+
     def _gather_load(self, sim, compute_s: float = 0.0) -> list:
-        """(owned bodies, listed pairs, ``compute_s``) of every rank; bodies and pairs are added to
-        :attr:`load` (one allgather)."""
+        """(owned bodies, listed pairs, ``compute_s``) of every rank (one allgather; with
+        ``balance_by = "time"`` only)."""
         t0 = time.perf_counter()
         counts = self.comm.allgather((int(sim.n_bodies), int(sim.verlet.n) if sim.verlet is not None else 0,
                                       float(compute_s)))
         self.comm_time_s += time.perf_counter() - t0
         self.counters.collective(BALANCE, 24, grows_with_p=True)
-        self.load.add(sim.step_count, [(b, p) for b, p, _ in counts])
         return counts
 
     def load_report(self, sim) -> dict:
         """The run's load balance so far (collective): see :meth:`LoadRecord.report`."""
-        self._gather_load(sim)
+        self._load_extremes(sim)
         times = self.comm.allgather((float(sim.wall_time_s), float(self.comm_time_s)))
         return {"balance_by": self.balance_by, **self.load.report(times, self.balances, self.balance_every)}
