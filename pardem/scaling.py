@@ -52,7 +52,7 @@ def check_table(table: dict) -> dict:
 
 def scale_contact(c: dict, s: float, p: float, scale_stiffness: bool, scale_adhesion: bool = True) -> dict:
     """One ``[[contacts]]`` entry scaled by the rules its law declares for each parameter
-    (``Param.scaling``: "stiffness" × s, "adhesion" × s^p, else unchanged; docs/physics.md §coarse graining)."""
+    (``Param.scaling``: "stiffness" × s, "adhesion" × s^p, else unchanged; docs/physics.md §4)."""
     c = dict(c)
     for param in CONTACT_LAWS[c["model"]].params:
         value = c.get(param.name)

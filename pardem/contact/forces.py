@@ -1,4 +1,4 @@
-"""Contact force loops: particle–particle pairs and particle–wall contacts (docs/physics.md §contacts).
+"""Contact force loops: particle–particle pairs and particle–wall contacts (docs/physics.md §2, §2.5–2.7).
 
 Both loops are written once and compiled per *law selector* (``pardem.contact.laws``): the first
 argument names the contact laws the loop meets, either one row with its constants hoisted (the

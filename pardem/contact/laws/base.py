@@ -116,7 +116,7 @@ class ContactLaw:
 
 
 def damping_factor(restitution: float) -> float:
-    """Return 2|ln e|/sqrt(ln^2 e + pi^2), so that beta = factor*sqrt(m* k) (docs/physics.md §linear).
+    """Return 2|ln e|/sqrt(ln^2 e + pi^2), so that beta = factor*sqrt(m* k) (docs/physics.md §2.1).
 
     e = 1 gives 0 (no damping)."""
     if restitution >= 1.0:

@@ -1,4 +1,4 @@
-"""Edinburgh elasto-plastic adhesion (EEPA), docs/physics.md §EEPA.
+"""Edinburgh elasto-plastic adhesion (EEPA), docs/physics.md §2.3.
 
 Hysteretic spring with a virgin-loading branch f0 + k1 δ^n, an unloading/reloading branch
 f0 + k2 (δ^n − δ_p^n) and an adhesive branch f0 − kadh δ^χ; the plastic state δ_p^n is the

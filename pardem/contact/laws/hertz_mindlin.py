@@ -1,4 +1,4 @@
-"""Hertz–Mindlin (no slip), docs/physics.md §Hertz–Mindlin.
+"""Hertz–Mindlin (no slip), docs/physics.md §2.2.
 
 f_n = 4/3 E* √R* δ^{3/2} + c_n v_n with S_n = 2 E* √(R* δ) and
 c_n = −2 √(5/6) β √(S_n m*) (β = ln e / √(ln² e + π²) ≤ 0); tangential stiffness

@@ -1,4 +1,4 @@
-"""Linear spring–dashpot (Cundall–Strack), docs/physics.md §linear.
+"""Linear spring–dashpot (Cundall–Strack), docs/physics.md §2.1.
 
 f_n = k_n δ + β v_n with β = damp·√m*·√k_n + γ_n m* (damp from the restitution coefficient,
 γ_n an extra LAMMPS-style viscous term per unit mass); tangential spring k_t, dashpot
