@@ -29,7 +29,9 @@ What is drawn:
 ``--snapshot K`` picks the K-th snapshot of the file (from 0; negative counts from the end; default
 -1, the last); ``--all`` writes one picture per snapshot. ``--out``: the PNG file (one snapshot), or
 with ``--all`` a pattern holding ``{k}`` (default ``RUN_DIR/pictures/snapshot_{k:04d}.png``). The
-camera looks along +y (the x–z plane, z up) at the whole scene; ``--azimuth`` turns it about z.
+camera looks along +y (the x–z plane, z up) at the whole scene; ``--azimuth`` turns it about z;
+``--slab W`` keeps only the spheres within W of the vertical plane through the scene's centre that
+faces the camera, to see inside a bed.
 Prints one line per picture written. Units: m, s, m/s.
 """
 from __future__ import annotations
@@ -56,6 +58,9 @@ def parse_args(argv):
     p.add_argument("--style", choices=("glyph", "gaussian"), default="glyph", help="how spheres are drawn")
     p.add_argument("--vmax", type=float, help="top of the speed colour scale (m/s; default: the largest speed)")
     p.add_argument("--azimuth", type=float, default=0.0, help="turn the camera about z (degrees)")
+    p.add_argument("--slab", type=float, metavar="W",
+                   help="draw only the spheres whose centre lies within W (m) of the vertical plane through the "
+                        "scene's centre that faces the camera (a cut through a silo or a sample)")
     p.add_argument("--list", action="store_true", help="print the snapshots' times and exit")
     return p.parse_args(argv)
 
@@ -351,6 +356,11 @@ def main(argv=None):
     view.ViewSize = list(args.size)
     for k in chosen:
         pos, rad, speed = data[k]
+        if args.slab is not None:
+            centre = 0.5 * (box[0] + box[1]) if box is not None else pos.mean(axis=0)
+            az = math.radians(args.azimuth)
+            keep = np.abs((pos - centre) @ np.array([math.sin(az), math.cos(az), 0.0])) <= args.slab
+            pos, rad, speed = pos[keep], rad[keep], speed[keep]
         png = pattern.format(k=k)
         label = f"{os.path.basename(run_dir)}   snapshot {k}   t = {times[k]:.4g} s   {len(rad)} spheres"
         render(pv, view, pos, rad, speed, walls, box, args, vmax, label, png)
