@@ -16,9 +16,10 @@ oversubscribed and are not recorded. Measured per rank, from the decomposition's
   (migration, ghost build, balance);
 * collectives per step over all ranks whose cost grows with P: as log P (Allreduce, tree
   reductions, barriers) and as P (Allgather, Alltoall(v));
-* peak memory: the resident-set high-water mark during the window (reset after setup through
-  ``/proc/self/clear_refs``) over the resident size after the kernels were warmed on a small
-  scene, per body of the rank; and the setup peak, where every rank still holds every body.
+* peak memory: the resident-set high-water mark during the window (after setup, the memory it
+  freed is returned with ``malloc_trim`` and the mark reset through ``/proc/self/clear_refs``)
+  over the resident size after the kernels were warmed on a small scene, per body of the rank;
+  and the setup peak, where every rank still holds every body of the scene.
 
 The P = 16 run (the largest in ``--ranks``) is checked bitwise against the same scene on one
 rank (serial domain): a SHA-256 of the gid-ordered positions, velocities, angular velocities,
@@ -33,6 +34,7 @@ Results are appended under ``--label`` to the JSON file (one entry per label).
 from __future__ import annotations
 
 import argparse
+import ctypes
 import hashlib
 import json
 import os
@@ -109,9 +111,16 @@ def worker(a):
         comm = MPI.COMM_WORLD
     size = comm.Get_size() if comm is not None else 1
     tx, ty = layout_tiles(a.tiles, a.layout)
-    small = scene(800, 1, 1)              # kernels from the Numba cache, then the memory baseline
+    # kernels from the Numba cache (the decomposition's too: a one-rank MPIDomain), then the baseline
+    warm = None
+    if comm is not None:
+        from pardem.decomposition.domain import MPIDomain
+        warm = MPIDomain(MPI.COMM_SELF, grid=(1, 1, 1))
+    small = scene(800, 1, 1, warm)
     small.step(3)
-    del small
+    small._needs_rebuild = True
+    small.step(2)
+    del small, warm
     rss0 = bt.rss_bytes("VmRSS")
     domain = None
     if comm is not None:
@@ -120,6 +129,7 @@ def worker(a):
     sim = scene(a.per_rank, tx, ty, domain)
     sim.step(2)                           # setup, first build
     setup_peak = bt.rss_bytes("VmHWM")
+    ctypes.CDLL("libc.so.6").malloc_trim(0)   # return what setup freed (pardem/allocator.py keeps it mapped)
     with open("/proc/self/clear_refs", "w") as f:
         f.write("5")                      # reset the high-water mark to the current resident size
     c0 = sim.domain.counters.copy()
