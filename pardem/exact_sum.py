@@ -7,7 +7,9 @@ whose exact sum *is* the subtotal (the algorithm behind Python's
 ``math.fsum``). Concatenating the expansions of all ranks and applying
 ``math.fsum`` gives the correctly rounded exact total, identical on any
 number of ranks and in any order. Used for wall forces (which drive
-force-controlled walls) and the energies behind stage decisions.
+force-controlled walls) and the energies behind stage decisions. Across ranks
+the expansions travel as fixed-size records merged pairwise by an MPI reduction
+operator (:func:`merge_records`: a tree of O(log P) steps, exact at every step).
 """
 from __future__ import annotations
 
