@@ -6,7 +6,7 @@ defaults, arrays above the dynamic ``mmap`` threshold are unmapped when freed an
 heap is trimmed, so every rebuild maps its memory afresh and takes a page fault for each 4 KiB
 page it touches (until 2026-12-18 pardem even fixed the threshold at 128 KiB, to return freed
 arrays to the system). On a 98 500-sphere rank that was about 40 000 faults per rebuild, a third
-of the rebuild's time (benchmarks/README.md, "Session 7"). Two settings keep the pages:
+of the rebuild's time (benchmarks/HISTORY.md, "Session 7"). Two settings keep the pages:
 
 * ``M_MMAP_THRESHOLD`` fixed at glibc's largest value (32 MiB on 64-bit): blocks up to that size
   come from the heap, and the threshold no longer adapts;

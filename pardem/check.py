@@ -1,4 +1,4 @@
-"""``pardem check CONFIG``: what a run will cost and whether it is safe, before it starts (SPEC §3).
+"""``pardem check CONFIG``: what a run will cost and whether it is safe, before it starts (docs/physics.md §3).
 
 Reports the critical time step T_c = √(m_min/k_max) (and the Rayleigh time
 for Hertz contacts), the chosen Δt as a fraction of T_c with the guidance
@@ -6,7 +6,7 @@ below, the particle count, for protocol presets the inertial number
 I = γ̇ d / √(P/ρ) each loading stage will reach, and the expected wall time on
 this machine from a short timed run of the actual scene.
 
-Guidance, measured in experiments/stability/README.md (SPEC §3): Δt ≤ 0.3 T_c keeps results
+Guidance, measured in experiments/stability/README.md (docs/physics.md §3): Δt ≤ 0.3 T_c keeps results
 unchanged (the default is 0.1); 0.4 T_c stays within the sample-to-sample scatter; at 0.5 T_c a
 paired-sphere uniaxial sample collapses (porosity −0.09, σ_u −90 %) without any instability
 being detected, 0.6–0.7 T_c fills never settle, and the engine's overlap check stops the run only
@@ -54,7 +54,7 @@ def dt_warning(dt: float, frac: float) -> str | None:
 
 
 def inertial_number(speed, height, d, stress, density) -> float:
-    """I = γ̇ d / √(P/ρ) with γ̇ = v/H (SPEC §3)."""
+    """I = γ̇ d / √(P/ρ) with γ̇ = v/H (docs/physics.md §3)."""
     return (speed / height) * d / math.sqrt(stress / density)
 
 

@@ -446,7 +446,7 @@ def validate(raw: dict) -> dict:
     _positive(cfg["run"].get("steps"), "run.steps")
     _positive(cfg["run"].get("until"), "run.until")
     _positive(cfg["run"]["log_interval"], "run.log_interval")
-    if "scaling" in raw:                       # coarse graining, SPEC §4 (pardem.scaling)
+    if "scaling" in raw:                       # coarse graining, docs/physics.md §4 (pardem.scaling)
         from pardem import scaling
         cfg["scaling"] = raw["scaling"]
         cfg = scaling.apply(cfg)

@@ -1,4 +1,4 @@
-"""The serial DEM engine: body store, step pipeline, walls, checks (SPEC §1–3, §5).
+"""The serial DEM engine: body store, step pipeline, walls, checks (docs/physics.md §1–3, §5).
 
 :class:`Simulation` owns the struct-of-arrays state and runs the step
 pipeline of ARCHITECTURE.md:
@@ -50,7 +50,7 @@ ELEM_FIELDS = ("gid", "offset", "radius", "material", "pos")
 
 
 class InstabilityError(RuntimeError):
-    """The integration became unstable (SPEC §3): NaN, excessive overlap or energy blow-up."""
+    """The integration became unstable (docs/physics.md §3): NaN, excessive overlap or energy blow-up."""
 
 
 class SceneError(ValueError):
@@ -397,7 +397,7 @@ class Simulation:
         return any(law_of_row(r).needs_history(r) for r in rows)
 
     def critical_time_step(self) -> float:
-        """T_c (s) of SPEC §3: √(m_min/k_max) for spring models; Rayleigh time for Hertz."""
+        """T_c (s) of docs/physics.md §3: √(m_min/k_max) for spring models; Rayleigh time for Hertz."""
         self._prepare_tables()
         n = self.n_bodies
         m_min = self.domain.min(float(self.body_mass[:n].min()) if n else math.inf)
@@ -423,7 +423,7 @@ class Simulation:
         return t_c
 
     def set_time_step(self, dt=None, fraction=None):
-        """Δt in seconds, or as a fraction of T_c (SPEC §3). Returns (dt, dt/T_c)."""
+        """Δt in seconds, or as a fraction of T_c (docs/physics.md §3). Returns (dt, dt/T_c)."""
         t_c = self.critical_time_step()
         if (dt is None) == (fraction is None):
             raise SceneError("time step: give exactly one of dt (s) or fraction (of T_c)")
@@ -492,7 +492,7 @@ class Simulation:
 
     # ------------------------------------------------------------ pipeline
     def _rebuild(self):
-        """Wrap, migrate, rebalance, rebuild ghosts and the pair list, remap history (SPEC step 2)."""
+        """Wrap, migrate, rebalance, rebuild ghosts and the pair list, remap history (ARCHITECTURE.md, "One time step", step 2)."""
         self._drop_ghosts()
         if self.periodic.any():
             self.body_pos[: self.n_bodies] = self.wrapped(self.body_pos[: self.n_bodies])
@@ -660,7 +660,7 @@ class Simulation:
                 _restore_rows(h, rows)
 
     def step(self, n_steps: int = 1):
-        """Advance ``n_steps`` velocity-Verlet steps (SPEC §3)."""
+        """Advance ``n_steps`` velocity-Verlet steps (docs/physics.md §3)."""
         self.setup()
         dt = self.dt
         h = 0.5 * dt
@@ -761,7 +761,7 @@ class Simulation:
                                f"quasi-static and soft contacts make such overlaps physical, raise the limit")
 
     def check_energy(self):
-        """Stop when the kinetic energy blows up (collective; SPEC §3 instability detection)."""
+        """Stop when the kinetic energy blows up (collective; docs/physics.md §3 instability detection)."""
         from pardem.measure import kinetic_energy
         ke = kinetic_energy(self)
         if not math.isfinite(ke):

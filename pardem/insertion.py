@@ -1,4 +1,4 @@
-"""Random "rainfall" insertion of bodies into a region (SPEC §6.1 step 1).
+"""Random "rainfall" insertion of bodies into a region (docs/physics.md §6.1 step 1).
 
 Bodies (spheres or multi-sphere clumps, :class:`~pardem.particles.shapes.ClumpTemplate`)
 are placed one after another by random sequential addition (RSA): a
@@ -304,7 +304,7 @@ def insert_random(rng: np.random.Generator, region, template: ClumpTemplate, cou
                   existing_pos=None, existing_radius=None, scales=None, gap: float = 0.0,
                   max_attempts: int | None = None,
                   max_solid_fraction: float = MAX_SOLID_FRACTION):
-    """Random sequential insertion of ``count`` bodies (SPEC §6.1 step 1).
+    """Random sequential insertion of ``count`` bodies (docs/physics.md §6.1 step 1).
 
     Parameters
     ----------
@@ -461,7 +461,7 @@ def morton_order(pos, lo, hi, bits=10) -> np.ndarray:
 
 
 def radius_scales(rng: np.random.Generator, n: int, distribution=None) -> np.ndarray:
-    """Per-body length scale factors relative to a template (SPEC §1 polydispersity).
+    """Per-body length scale factors relative to a template (docs/physics.md §1 polydispersity).
 
     ``distribution``:
 

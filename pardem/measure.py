@@ -1,4 +1,4 @@
-"""Measurements on a running scene (SPEC §5).
+"""Measurements on a running scene (docs/physics.md §5).
 
 All functions take a :class:`pardem.engine.Simulation` (owned bodies of this
 rank) and return plain numbers; reductions across ranks are the
@@ -44,7 +44,7 @@ def contact_elastic_energy(sim) -> float:
 
 def body_contacts(sim) -> np.ndarray:
     """Unique touching body pairs (n_c, 2) as local row indices (owned or ghost) that involve an
-    owned body; clumps count once per partner (SPEC §5)."""
+    owned body; clumps count once per partner (docs/physics.md §5)."""
     v = sim.verlet
     if v is None or v.n == 0:
         return np.zeros((0, 2), np.int64)
@@ -56,7 +56,7 @@ def body_contacts(sim) -> np.ndarray:
 
 
 def coordination_number(sim, exclude_rattlers=False) -> float:
-    """Z = 2 N_c / N_p over bodies (SPEC §5), reduced over ranks.
+    """Z = 2 N_c / N_p over bodies (docs/physics.md §5), reduced over ranks.
 
     With ``exclude_rattlers``, bodies with fewer than 2 contacts are rattlers:
     Z = Σ deg(b) / N over the bodies with deg(b) >= 2 (one pass; a rank knows the
@@ -73,7 +73,7 @@ def coordination_number(sim, exclude_rattlers=False) -> float:
 
 
 class SettleMonitor:
-    """Quasi-static criterion (SPEC §5/§6.1): KE/PE below ``threshold`` with constant Z.
+    """Quasi-static criterion (docs/physics.md §5/§6.1): KE/PE below ``threshold`` with constant Z.
 
     Call :meth:`update` at a fixed interval; it returns True once KE/PE has stayed
     below the threshold and Z has changed by at most ``z_tolerance`` over the

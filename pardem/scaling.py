@@ -1,4 +1,4 @@
-"""Coarse-grained parameter scaling (SPEC §4): particles s = R/R0 times larger.
+"""Coarse-grained parameter scaling (docs/physics.md §4): particles s = R/R0 times larger.
 
 Applied to a resolved configuration by :func:`apply` when it has a
 ``[scaling]`` table::

@@ -29,7 +29,7 @@ from pardem.walls.walls import ConstantVelocity, Fixed, MoveToPosition, MoveUnti
 
 
 def make_template(name: str, sp: dict):
-    """Clump template of a species table (SPEC §1)."""
+    """Clump template of a species table (docs/physics.md §1)."""
     if sp["shape"] == "sphere":
         return sphere_template(sp["radius"], name=name)
     if sp["shape"] == "paired":
@@ -150,7 +150,7 @@ class Scene:
                               f"(set simulation.allow_initial_overlap = true to permit)")
 
     def insert_due(self):
-        """Insert the next rainfall batch of every plan whose time has come (SPEC §6.1 step 1)."""
+        """Insert the next rainfall batch of every plan whose time has come (docs/physics.md §6.1 step 1)."""
         sim = self.sim
         for plan in self.pending:
             if plan["remaining"] <= 0 or sim.time + 1e-15 < plan["next_time"]:

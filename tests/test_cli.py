@@ -1,4 +1,4 @@
-"""The command line: `pardem curve` (SPEC §2.3 calibration) and `pardem run` (scene files)."""
+"""The command line: `pardem curve` (docs/physics.md §2.3 calibration) and `pardem run` (scene files)."""
 import json
 import subprocess
 import sys

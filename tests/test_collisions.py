@@ -1,4 +1,4 @@
-"""Binary collisions against analytic results (SPEC §2.1, §2.2).
+"""Binary collisions against analytic results (docs/physics.md §2.1, §2.2).
 
 Tolerances: linear restitution and contact duration within 1 %, Hertz
 contact duration within 2 % (the issue's checks); the time step is 1/50 of

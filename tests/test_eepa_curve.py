@@ -1,4 +1,4 @@
-"""EEPA force–overlap law through the curve driver (SPEC §2.3).
+"""EEPA force–overlap law through the curve driver (docs/physics.md §2.3).
 
 The reference here is the branch table written out analytically for one
 load–unload–adhesion–reload path; agreement is required to 1e-12 relative

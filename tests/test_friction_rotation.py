@@ -1,4 +1,4 @@
-"""Friction, rolling friction, energy conservation and rigid-body rotation (SPEC §2.3, §3).
+"""Friction, rolling friction, energy conservation and rigid-body rotation (docs/physics.md §2.3, §3).
 
 Tolerances are stated per test; each compares against an analytic result.
 """

@@ -1,4 +1,4 @@
-"""Tests for pardem.insertion: random rainfall insertion (SPEC §6.1 step 1)."""
+"""Tests for pardem.insertion: random rainfall insertion (docs/physics.md §6.1 step 1)."""
 
 import time
 

@@ -1,4 +1,4 @@
-"""Coarse-grained parameter scaling (SPEC §4): stiffness ∝ s, f0 ∝ s^p, counts ∝ s^-3, T_c ∝ s."""
+"""Coarse-grained parameter scaling (docs/physics.md §4): stiffness ∝ s, f0 ∝ s^p, counts ∝ s^-3, T_c ∝ s."""
 import copy
 import math
 import tomllib

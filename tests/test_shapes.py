@@ -1,4 +1,4 @@
-"""Tests for pardem.particles.shapes and pardem.particles.quaternion (SPEC §1)."""
+"""Tests for pardem.particles.shapes and pardem.particles.quaternion (docs/physics.md §1)."""
 
 import time
 

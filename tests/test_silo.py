@@ -1,4 +1,4 @@
-"""Silo discharge protocol (SPEC §6.3) on a tiny silo, and its bad-input rules."""
+"""Silo discharge protocol (docs/physics.md §6.3) on a tiny silo, and its bad-input rules."""
 import json
 import subprocess
 import sys

@@ -1,4 +1,4 @@
-"""Uniaxial tester protocol (SPEC §6.1) on a tiny preset: stages, flow function, plots, bad input."""
+"""Uniaxial tester protocol (docs/physics.md §6.1) on a tiny preset: stages, flow function, plots, bad input."""
 import json
 import math
 import subprocess
@@ -42,7 +42,7 @@ def test_flow_function_results_and_plots(tiny_run):
         assert row["sigma1_kPa"] >= row["sigma1_kPa"] and row["sigma_u_kPa"] > 0
         assert 0.3 < row["porosity_after_unloading"] < 0.7 and row["coordination_at_peak"] > 2
         assert 0 < row["strain_at_peak"] < 0.06
-    # cohesive powder: the stronger consolidation gives the stronger sample (SPEC §6.1, flow function)
+    # cohesive powder: the stronger consolidation gives the stronger sample (docs/physics.md §6.1, flow function)
     assert ff[1]["sigma_u_kPa"] > ff[0]["sigma_u_kPa"]
     assert 0.3 < summary["fill_porosity"] < 0.8
     assert (out / "flow_function.csv").read_text().startswith("sigma1_kPa,sigma_u_kPa")

@@ -1,4 +1,4 @@
-"""Drive one contact through a prescribed overlap history (``pardem curve``, SPEC §2).
+"""Drive one contact through a prescribed overlap history (``pardem curve``, docs/physics.md §2).
 
 Users calibrate contact parameters with this: the overlap follows straight
 segments between waypoints, quasi-statically (v_n = 0, so no damping), and

@@ -1,4 +1,4 @@
-"""Velocity-Verlet integration of rigid bodies (SPEC §3).
+"""Velocity-Verlet integration of rigid bodies (docs/physics.md §3).
 
 Translation: kick–drift–kick velocity Verlet. Rotation: the world-frame
 angular momentum L is the integrated variable. Spheres (isotropic inertia)
@@ -153,7 +153,7 @@ def _rotate_sphere(quat, b, wx, wy, wz, dt):
 
 @njit(cache=True, inline="always")
 def _symmetric_top(w, x, y, z, l0, l1, l2, axis, i_axis, i_perp, dt):
-    """Exact torque-free rotation over dt of a body with two equal principal moments (SPEC §3).
+    """Exact torque-free rotation over dt of a body with two equal principal moments (docs/physics.md §3).
 
     ``axis``: the body axis of the distinct moment ``i_axis`` (kg m²); ``i_perp``: the moment
     about the other two (kg m²); ``l0, l1, l2``: world angular momentum L (kg m²/s, constant).

@@ -1,4 +1,4 @@
-"""Snapshots and time series: one HDF5 file per run, written by all ranks (SPEC §5 output).
+"""Snapshots and time series: one HDF5 file per run, written by all ranks (docs/physics.md §5 output).
 
 :class:`SnapshotWriter` writes the state of a :class:`~pardem.engine.Simulation`
 into ONE HDF5 file. On several ranks the file is written collectively with

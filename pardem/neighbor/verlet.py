@@ -28,8 +28,8 @@ order or on the number of MPI ranks; the same keys are used by
 overlap, ...) across rebuilds. One image per pair requires, on every periodic
 axis, ``L >= 2 * (2*max(radius) + skin)``; otherwise ``ValueError`` is raised.
 
-Rebuild rule (project SPEC)
----------------------------
+Rebuild rule
+------------
 The list stays valid as long as no element has moved more than ``skin/2``
 since the last build (then no two elements can have closed their gap by more
 than ``skin``). :meth:`VerletList.needs_rebuild` checks exactly that; the

@@ -1,4 +1,4 @@
-"""Unit-quaternion utilities (SPEC §1: orientation of clumps by unit quaternion).
+"""Unit-quaternion utilities (docs/physics.md §1: orientation of clumps by unit quaternion).
 
 Convention (project-wide): a quaternion is a float64 array ``(w, x, y, z)``,
 scalar first, of unit norm, and it rotates vectors from the BODY frame to the

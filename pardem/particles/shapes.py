@@ -1,9 +1,9 @@
-"""Particle shape templates: spheres and rigid multi-sphere clumps (SPEC §1).
+"""Particle shape templates: spheres and rigid multi-sphere clumps (docs/physics.md §1).
 
 A :class:`ClumpTemplate` describes one rigid body made of (possibly
 overlapping) member spheres, in the body's PRINCIPAL frame with the centre of
 mass (COM) at the origin. Mass and inertia count overlapped volume once
-(SPEC §1: summing sphere volumes double-counts the lens of a paired sphere).
+(docs/physics.md §1: summing sphere volumes double-counts the lens of a paired sphere).
 Quantities are per unit density so one template serves every species; multiply
 by the density ρ (kg/m³) with :meth:`ClumpTemplate.mass` /
 :meth:`ClumpTemplate.inertia`.
@@ -63,7 +63,7 @@ __all__ = [
     "PAIR_VOLUME_COEFF",
 ]
 
-#: Volume of the study's paired sphere in units of d³ (SPEC §1): 2·πd³/6 − lens,
+#: Volume of the study's paired sphere in units of d³ (docs/physics.md §1): 2·πd³/6 − lens,
 #: lens = π(4r + s)(2r − s)²/12 with r = s = d/2, i.e. 5π/96 d³.
 PAIR_VOLUME_COEFF = np.pi / 3.0 - 5.0 * np.pi / 96.0  # 0.883572933...
 
@@ -81,7 +81,7 @@ def _frozen_array(a, shape=None, name="array"):
 
 @dataclass(frozen=True, eq=False)
 class ClumpTemplate:
-    """A rigid multi-sphere body in its principal frame (SPEC §1).
+    """A rigid multi-sphere body in its principal frame (docs/physics.md §1).
 
     Attributes
     ----------
@@ -179,7 +179,7 @@ class ClumpTemplate:
     def scaled(self, s: float) -> "ClumpTemplate":
         """Geometrically similar template scaled by the length factor ``s``.
 
-        Lengths × s, volume × s³, inertia per unit density × s⁵ (SPEC §4:
+        Lengths × s, volume × s³, inertia per unit density × s⁵ (docs/physics.md §4:
         coarse-grained particles of radius R = s·R0).
         """
         s = float(s)
@@ -229,7 +229,7 @@ def _cap_moments(r: float, a: float):
 
 
 def _lens_volume(r: float, s: float) -> float:
-    """Lens volume of two spheres of radius r, centres s apart (SPEC §1)."""
+    """Lens volume of two spheres of radius r, centres s apart (docs/physics.md §1)."""
     if s >= 2.0 * r:
         return 0.0
     return np.pi * (4.0 * r + s) * (2.0 * r - s) ** 2 / 12.0
@@ -262,7 +262,7 @@ def _two_sphere_union(r: float, s: float):
 
 def paired_sphere_template(diameter: float, spacing_ratio: float = 0.5,
                            name: str = "paired") -> ClumpTemplate:
-    """The study's paired sphere (SPEC §1), analytic.
+    """The study's paired sphere (docs/physics.md §1), analytic.
 
     Two spheres of diameter ``diameter`` = d (m) with centres
     ``spacing_ratio · d`` apart (default d/2, total length 1.5 d, aspect ratio
@@ -404,7 +404,7 @@ def _union_moments(offsets: np.ndarray, radii: np.ndarray, resolution: int):
 
 def clump_template(offsets, radii, name: str = "clump", resolution: int = 1500,
                    return_frame: bool = False):
-    """Template of a general multi-sphere clump (SPEC §1).
+    """Template of a general multi-sphere clump (docs/physics.md §1).
 
     Parameters
     ----------

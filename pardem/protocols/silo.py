@@ -1,4 +1,4 @@
-"""Silo discharge (SPEC §6.3): fill, settle, optional surcharge, open the orifice, discharge.
+"""Silo discharge (docs/physics.md §6.3): fill, settle, optional surcharge, open the orifice, discharge.
 
 A preset is a scene file whose ``[silo]`` table replaces ``[domain]``,
 ``[[walls]]`` and ``[[insert]]``. Geometry: a cylindrical bin of
@@ -73,7 +73,7 @@ def expand(raw: dict) -> tuple[dict, dict]:
     sp = species[silo["species"]]
     s = 1.0
     insert_count = silo["count"]
-    if "scaling" in raw:     # coarse graining (SPEC §4): lengths x s; count given at R0, x s^-3 once (scaling.apply)
+    if "scaling" in raw:     # coarse graining (docs/physics.md §4): lengths x s; count given at R0, x s^-3 once (scaling.apply)
         from pardem import scaling
         s = scaling.factor(scaling.check_table(raw["scaling"]))
         silo["count"] = max(1, int(round(silo["count"] * s**-3)))
@@ -141,7 +141,7 @@ def flow_rate(times, mass, lo=0.2, hi=0.8) -> float:
 
 
 def beverloo(rho_bulk, orifice, d, C=0.58, k=1.5, g=9.81) -> float:
-    """Beverloo's flow rate W = C ρ_b √g (D0 − k d)^{5/2} (kg/s), flat-bottomed silo (SPEC §6.3)."""
+    """Beverloo's flow rate W = C ρ_b √g (D0 − k d)^{5/2} (kg/s), flat-bottomed silo (docs/physics.md §6.3)."""
     return C * rho_bulk * math.sqrt(g) * max(orifice - k * d, 0.0) ** 2.5
 
 

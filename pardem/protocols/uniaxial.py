@@ -1,4 +1,4 @@
-"""The extended uniaxial tester (SPEC §6.1): fill, confined compression, unloading,
+"""The extended uniaxial tester (docs/physics.md §6.1): fill, confined compression, unloading,
 demoulding, unconfined compression, and the flow function.
 
 A preset is a scene file whose ``[uniaxial]`` table replaces ``[domain]``,
@@ -72,7 +72,7 @@ def expand(raw: dict) -> tuple[dict, dict]:
                               f"platens and fill from [uniaxial])")
     geometry = uni["geometry"]
     if geometry not in ("cylinder", "periodic_box"):
-        raise ConfigError(f"uniaxial.geometry: must be 'cylinder' (mould) or 'periodic_box' (SPEC §6.2), got {geometry!r}")
+        raise ConfigError(f"uniaxial.geometry: must be 'cylinder' (mould) or 'periodic_box' (docs/physics.md §6.2), got {geometry!r}")
     if geometry == "cylinder":
         for key in ("mould_diameter", "mould_material"):
             if key not in uni:
@@ -96,7 +96,7 @@ def expand(raw: dict) -> tuple[dict, dict]:
     sp = species[uni["species"]]
     s = 1.0
     insert_count = uni["count"]               # [[insert]] gets the reference count: validate() scales it once
-    if "scaling" in raw:                      # coarse graining: lengths x s, count x s^-3 (SPEC §4)
+    if "scaling" in raw:                      # coarse graining: lengths x s, count x s^-3 (docs/physics.md §4)
         from pardem import scaling
         s = scaling.factor(scaling.check_table(raw["scaling"]))
         uni["count"] = max(1, int(round(uni["count"] * s**-3)))
@@ -206,7 +206,7 @@ class UniaxialTest:
         self.sim = self.scene.sim
         self.i_top = self.sim.wall_index("top_platen")
         self.i_bottom = self.sim.wall_index("bottom_platen")
-        self.area = uni["area"]          # mould cross-section or Lx·Ly of the periodic box (SPEC §5)
+        self.area = uni["area"]          # mould cross-section or Lx·Ly of the periodic box (docs/physics.md §5)
         self.density = cfg["materials"][cfg["species"][uni["species"]]["material"]]["density"]
         self.vars = {}                   # the ProtocolRun's state once a part runs (checkpointed)
 
@@ -221,7 +221,7 @@ class UniaxialTest:
 
     @property
     def first_contact_h(self):
-        """Platen height (m) at its first contact with the sample: the strain reference (SPEC §5)."""
+        """Platen height (m) at its first contact with the sample: the strain reference (docs/physics.md §5)."""
         return self.vars.get("first_contact_h")
 
     @first_contact_h.setter
@@ -243,13 +243,13 @@ class UniaxialTest:
         return sim.domain.max(local)
 
     def measure(self, _ctx=None) -> dict:
-        """SPEC §5 measurements at this step (collective)."""
+        """docs/physics.md §5 measurements at this step (collective)."""
         sim = self.sim
         top = float(sim.wall_force[self.i_top, 2])
         bottom = float(-sim.wall_force[self.i_bottom, 2])
         h = self.platen_z()
         sigma = top / self.area
-        ref = self.first_contact_h       # ε_a = (H0 − H)/H0 from the platen's first contact (SPEC §5)
+        ref = self.first_contact_h       # ε_a = (H0 − H)/H0 from the platen's first contact (docs/physics.md §5)
         strain = (ref - h) / ref if ref else 0.0
         vs = self.solid_volume()
         ke = kinetic_energy(sim)
@@ -257,7 +257,7 @@ class UniaxialTest:
         v = abs(float(sim.wall_vel[self.i_top, 2])) if len(sim.walls) else 0.0
         d = self.uni["particle_diameter"]
         touching = int(sim.domain.sum(int(sim.wall_contacts[self.i_top])))
-        # I = γ̇ d / √(P/ρ) (SPEC §3), only while the platen loads the sample
+        # I = γ̇ d / √(P/ρ) (docs/physics.md §3), only while the platen loads the sample
         inertial = (v / h) * d / math.sqrt(sigma / self.density) if (h > 0 and sigma > 0 and touching) else 0.0
         v_ = sim.verlet
         own = (v_.pair_i < sim.n_elem_owned) & (sim.pair_fn < 0)
@@ -294,7 +294,7 @@ def _warn_inertial(recorder, stage, rank):
     worst = max((r["inertial_number"] for r in rows), default=0.0)
     if worst > INERTIAL_LIMIT and rank == 0:
         print(f"pardem: warning: stage '{stage}' reached inertial number {worst:.2e} > {INERTIAL_LIMIT:g}: not "
-              f"quasi-static (SPEC §3); lower the platen speed or the density scaling", file=sys.stderr)
+              f"quasi-static (docs/physics.md §3); lower the platen speed or the density scaling", file=sys.stderr)
     return worst
 
 
@@ -461,7 +461,7 @@ def run_level(cfg, uni, comm, out_dir: str, level: dict, progress: StageProgress
         if m["strain"] >= uni["unconfined_max_strain"]:
             return True
         # well past the peak: the stress has dropped by peak_drop, 0.5 % strain beyond the peak,
-        # confirmed by a drop of the coordination number below its value at the peak (SPEC §6.1)
+        # confirmed by a drop of the coordination number below its value at the peak (docs/physics.md §6.1)
         return (peak["sigma"] > 0 and m["sigma_top_kPa"] < (1 - uni["peak_drop"]) * peak["sigma"]
                 and m["strain"] > peak["strain"] + 0.005 and m["Z"] < peak["Z"])
 

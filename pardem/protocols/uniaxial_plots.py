@@ -1,4 +1,4 @@
-"""Plots of a uniaxial flow-function run (PNG in DIR/plots/), SPEC §6.1 results."""
+"""Plots of a uniaxial flow-function run (PNG in DIR/plots/), docs/physics.md §6.1 results."""
 from __future__ import annotations
 
 import csv

@@ -1,4 +1,4 @@
-"""Sphere–wall contact geometry kernels (SPEC §2 geometry step, walls of §6).
+"""Sphere–wall contact geometry kernels (docs/physics.md §2 geometry step, walls of §6).
 
 Each wall type has a parameter vector ``geom`` (float64, ``WALL_GEOM_SIZE``
 slots) in its reference position; the wall's current rigid translation

@@ -1,4 +1,4 @@
-"""Wall objects and their prescribed motion (SPEC §6: platens, mould, hopper).
+"""Wall objects and their prescribed motion (docs/physics.md §6: platens, mould, hopper).
 
 A wall is a rigid, translating surface (plane, inside of a cylinder, inside
 of a cone; see :mod:`pardem.walls.geometry`). Its motion law is evaluated once
