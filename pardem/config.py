@@ -129,6 +129,14 @@ TOP = {"uniaxial": "table", "silo": "table", "scaling": "table", "simulation": "
        "output": "table"}
 
 
+_FLOAT_KINDS = ("num", "vec3", "num2")
+
+
+def _as_float(v):
+    """A number, or a list of numbers, as float(s)."""
+    return [float(x) for x in v] if isinstance(v, list) else float(v)
+
+
 def _check_table(data: dict, schema: dict, path: str) -> dict:
     """Validate keys of one table against a schema; return a copy with defaults filled in."""
     if not isinstance(data, dict):
@@ -146,7 +154,8 @@ def _check_table(data: dict, schema: dict, path: str) -> dict:
                 raise ConfigError(f"{full}: must be {rule}, got {data[key]!r}")
             if kind not in _INF_ALLOWED and not _all_finite(data[key]):
                 raise ConfigError(f"{full}: must be finite (nan and inf are not allowed), got {data[key]!r}")
-            out[key] = data[key]
+            # numbers as floats: `--set k2=3500` and `k2 = 3500.0` are the same physics (fingerprint)
+            out[key] = _as_float(data[key]) if kind in _FLOAT_KINDS else data[key]
         elif default is REQ:
             raise ConfigError(f"{full}: required value missing")
         elif default is not None:
