@@ -14,6 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from pardem.io.checkpoint import manifest_run_id
+
 import mpi_helper as mh
 from pardem.scene import read_state
 
@@ -127,7 +129,9 @@ def test_overwrite_clears_the_old_run_and_sigterm_restart_continues_the_new_one(
     r = _run(out, "--steps", "500", *_ck(100))            # the old run: checkpoints 300 and 400 kept
     assert r.returncode == 0, r.stderr
     assert sorted(os.listdir(out / "checkpoints")) == ["step0000000300", "step0000000400"]
-    new = ["--steps", "300", "--set", "contacts.0.k2=4000", *_ck(100)]
+    old_ids = {manifest_run_id(str(out / "checkpoints" / k)) for k in os.listdir(out / "checkpoints")}
+    # long enough that the SIGTERM below always arrives before the end, however fast the machine
+    new = ["--steps", "1000", "--set", "contacts.0.k2=4000", *_ck(100)]
     proc = _start(PARDEM + ["run", SCENE, "--out", str(out), "--overwrite", *SMALL, *new])
     lines = []
     _read_until(proc, "pardem: checkpoint", lines)        # the new run's step-100 checkpoint
@@ -135,12 +139,13 @@ def test_overwrite_clears_the_old_run_and_sigterm_restart_continues_the_new_one(
     text = _finish(proc, lines, timeout=120)
     assert proc.returncode == 75, text
     kept = sorted(os.listdir(out / "checkpoints"))
-    assert kept and all(int(k[4:]) <= 200 for k in kept), kept      # the new run's, none of the old
+    kept_ids = {manifest_run_id(str(out / "checkpoints" / k)) for k in kept}
+    assert kept and len(kept_ids) == 1 and not kept_ids & old_ids, kept   # the new run's, none of the old
     assert not (out / "summary.json").exists()                      # no stale "completed" summary
     r = _run(out, "--restart", str(out), *new)
     assert r.returncode == 0, r.stderr
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["status"] == "completed" and summary["steps"] == 300
+    assert summary["status"] == "completed" and summary["steps"] == 1000
     # SIGKILL right after an --overwrite start: nothing of the finished run is left to be taken for it
     proc = _start(PARDEM + ["run", SCENE, "--out", str(out), "--overwrite", *SMALL, *new])
     lines = []
