@@ -90,30 +90,31 @@ def rolling_torques(mu_r, fn_abs, r_i, r_j, inertia_i, inertia_j, wrx, wry, wrz,
 
 
 @njit(cache=True, inline="always")
-def contact_force(law, params, r, delta, nx, ny, nz, vrx, vry, vrz, m_eff, r_eff, hist, h, use_history, dt):
+def contact_force(law, params, r, delta, nx, ny, nz, vrx, vry, vrz, m_eff, r_eff, sx, sy, sz, state,
+                  use_history, dt):
     """Force on body i of one touching contact: the law's normal force along −n, plus the tangential
-    spring (when the contact has history and friction), updating its history.
+    spring (when the contact has history and friction).
 
     ``law``: the loop's law selector; ``r``: the contact's row of ``params``; ``delta``: overlap (m);
     ``n``: unit normal from i to j; ``vr``: velocity of i's contact point relative to j's (m/s);
-    ``m_eff``, ``r_eff``: m* (kg), R* (m); ``hist``: a flat history array whose columns of this
-    contact start at ``h``. Returns ``(fx, fy, fz, fn)`` (N; fn the signed normal force)."""
+    ``m_eff``, ``r_eff``: m* (kg), R* (m); ``sx, sy, sz, state``: the contact's stored history
+    (tangential spring force on i, N; the law's state). Returns ``(fx, fy, fz, fn, sx, sy, sz,
+    state)``: the force (N; fn the signed normal force) and the updated history. The history goes
+    in and out as scalars: an array handed to this inlined code costs a reference-count call per
+    contact."""
     vn = vrx * nx + vry * ny + vrz * nz      # d(delta)/dt > 0 approaching
     sqrt_m = math.sqrt(m_eff)               # shared by the normal and tangential dashpots
-    state = hist[h + HIST_STATE] if use_history else 0.0
     fn, base, k_t, state_new, _branch = contact_normal(law, params, r, delta, vn, m_eff, sqrt_m, r_eff, state)
     fx = -fn * nx
     fy = -fn * ny
     fz = -fn * nz
     if use_history:
-        hist[h + HIST_STATE] = state_new
         mu = contact_mu(law, params, r)
         if mu > 0.0:
             vtx = vrx - vn * nx
             vty = vry - vn * ny
             vtz = vrz - vn * nz
-            sx, sy, sz, sliding = tangential_spring(hist[h], hist[h + 1], hist[h + 2], nx, ny, nz,
-                                                    vtx, vty, vtz, k_t, dt, mu * base)
+            sx, sy, sz, sliding = tangential_spring(sx, sy, sz, nx, ny, nz, vtx, vty, vtz, k_t, dt, mu * base)
             if sliding:
                 fx += sx
                 fy += sy
@@ -123,10 +124,7 @@ def contact_force(law, params, r, delta, nx, ny, nz, vrx, vry, vrz, m_eff, r_eff
                 fx += sx - beta_t * vtx
                 fy += sy - beta_t * vty
                 fz += sz - beta_t * vtz
-            hist[h] = sx
-            hist[h + 1] = sy
-            hist[h + 2] = sz
-    return fx, fy, fz, fn
+    return fx, fy, fz, fn, sx, sy, sz, state_new
 
 
 @njit(cache=True)
@@ -216,8 +214,18 @@ def pair_forces(law, pair_i, pair_j, pair_shift, n_pairs, box_len, n_owned_elem,
         m_eff = mi * mj / (mi + mj)
         r_eff = r_i * r_j / rsum
         r = contact_row_index(law, mat_row, elem_material[i], elem_material[j])
-        fx, fy, fz, fn = contact_force(law, params, r, delta, nx, ny, nz, vrx, vry, vrz, m_eff, r_eff,
-                                       hist, k * n_cols, use_history, dt)
+        h = k * n_cols
+        sx = hist[h] if use_history else 0.0
+        sy = hist[h + 1] if use_history else 0.0
+        sz = hist[h + 2] if use_history else 0.0
+        state = hist[h + HIST_STATE] if use_history else 0.0
+        fx, fy, fz, fn, sx, sy, sz, state = contact_force(law, params, r, delta, nx, ny, nz, vrx, vry, vrz, m_eff,
+                                                          r_eff, sx, sy, sz, state, use_history, dt)
+        if use_history:
+            hist[h] = sx
+            hist[h + 1] = sy
+            hist[h + 2] = sz
+            hist[h + HIST_STATE] = state
         rix = 0.0
         riy = 0.0
         riz = 0.0
@@ -345,8 +353,18 @@ def wall_forces_listed(law, list_elem, list_wall, n_list, elem_pos, elem_radius,
         vry = body_vel[b, 1] + wz * ax - wx * az - wall_vel[w, 1]
         vrz = body_vel[b, 2] + wx * ay - wy * ax - wall_vel[w, 2]
         r = contact_row_index(law, mat_row, elem_material[i], wall_material[w])
-        fx, fy, fz, fn = contact_force(law, params, r, delta, nx, ny, nz, vrx, vry, vrz, body_mass[b], r_i,
-                                       hist, (i * n_wall + w) * n_cols, use_history, dt)
+        h = (i * n_wall + w) * n_cols
+        sx = hist[h] if use_history else 0.0
+        sy = hist[h + 1] if use_history else 0.0
+        sz = hist[h + 2] if use_history else 0.0
+        state = hist[h + HIST_STATE] if use_history else 0.0
+        fx, fy, fz, fn, sx, sy, sz, state = contact_force(law, params, r, delta, nx, ny, nz, vrx, vry, vrz,
+                                                          body_mass[b], r_i, sx, sy, sz, state, use_history, dt)
+        if use_history:
+            hist[h] = sx
+            hist[h + 1] = sy
+            hist[h + 2] = sz
+            hist[h + HIST_STATE] = state
         rix = 0.0
         riy = 0.0
         riz = 0.0
