@@ -40,7 +40,7 @@ N_STATS = 3
 
 @njit(cache=True, inline="always")
 def tangential_spring(sx, sy, sz, nx, ny, nz, vtx, vty, vtz, k_t, dt, limit):
-    """Incremental tangential spring (SPEC §2.3): the stored spring force (N) rotated into the current
+    """Incremental tangential spring (docs/physics.md §2.3): the stored spring force (N) rotated into the current
     tangent plane (magnitude kept), advanced by −k_t v_t Δt, scaled back to ``limit`` when sliding.
 
     Returns ``(sx, sy, sz, sliding)``."""
@@ -68,7 +68,7 @@ def tangential_spring(sx, sy, sz, nx, ny, nz, vtx, vty, vtz, k_t, dt, limit):
 
 @njit(cache=True, inline="always")
 def rolling_torques(mu_r, fn_abs, r_i, r_j, inertia_i, inertia_j, wrx, wry, wrz, inv_dt):
-    """Rolling friction (SPEC §2.3, constant directional torque): μ_r |f_n| R (N m) on each sphere
+    """Rolling friction (docs/physics.md §2.3, constant directional torque): μ_r |f_n| R (N m) on each sphere
     against the relative angular velocity ω_i − ω_j (rad/s), capped at I |ω_rel| / Δt so that it
     never reverses the rotation within one step (``inv_dt`` = 1/Δt, s⁻¹). ``r_j = 0``: a wall,
     no torque on j. One division and one square root per contact (the direction is formed once).
