@@ -29,19 +29,24 @@ def _legend(ax):
 
 def draw_flow_classes(ax):
     """Jenike's lines ff_c = σ1/σ_u = 1, 2, 4, 10 over a flow-function chart, each class named
-    between its lines (pardem.protocols.uniaxial.FLOW_CLASSES); keeps the axes' limits."""
+    between its lines (pardem.protocols.uniaxial.FLOW_CLASSES); keeps the axes' limits. A label
+    that would sit closer than a tenth of the width to the previous one is left out."""
     from pardem.protocols.uniaxial import FLOW_CLASSES
     x1, y1 = ax.get_xlim()[1], 1.2 * ax.get_ylim()[1]        # headroom for the labels
-    lo = 0.0
+    lo, last_line, last_name = 0.0, -np.inf, -np.inf
     for bound, name in FLOW_CLASSES:
         if np.isfinite(bound):
             ax.plot([0, x1], [0, x1 / bound], ":", color="0.55", lw=0.8, zorder=0)
-            ax.annotate(f"ff_c = {bound:g}", (min(x1, y1 * bound), min(y1, x1 / bound)), fontsize=6,
-                        color="0.4", ha="right", va="bottom")
-        # the class name on the bisector of its two lines, near the right edge
+            at = (min(x1, y1 * bound), min(y1, x1 / bound))
+            if at[0] - last_line > 0.1 * x1:
+                ax.annotate(f"ff_c = {bound:g}", at, fontsize=6, color="0.4", ha="right", va="bottom")
+                last_line = at[0]
+        # the class name on the bisector of its two lines, near the right or top edge
         slope = 0.5 * (1 / bound + (1 / lo if lo else 2.0)) if np.isfinite(bound) else 0.5 / lo
         x = min(0.9 * x1, 0.9 * y1 / slope)
-        ax.text(x, slope * x, name, fontsize=6, color="0.45", ha="center", va="center")
+        if x - last_name > 0.1 * x1:
+            ax.text(x, slope * x, name, fontsize=6, color="0.45", ha="center", va="center")
+            last_name = x
         lo = bound
     ax.set_xlim(0, x1)
     ax.set_ylim(0, y1)
