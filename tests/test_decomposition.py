@@ -127,13 +127,15 @@ def test_rank_invariance_2_ranks_with_time_balancing():
 
     class SlowRankOne(MPIDomain):            # a core at a third of the speed, as the balancer sees it
         def interval_compute_s(self, sim):
-            t = super().interval_compute_s(sim)
-            return 3.0 * t if self.rank == 1 else t
+            # time proportional to the rank's work (bodies + listed pairs), 3 x per unit on rank 1,
+            # instead of the measured one: a loaded test machine cannot move the cuts
+            super().interval_compute_s(sim)
+            return (3e-6 if self.rank == 1 else 1e-6) * (sim.n_bodies + sim.verlet.n)
 
     par = _invariance(500, 1200, SlowRankOne(MPI.COMM_WORLD, balance_every=3, balance_by="time"))
-    bodies = par.domain.work_per_rank(par)
+    work = MPI.COMM_WORLD.allgather(par.n_bodies + par.verlet.n)
     assert par.domain.balances >= 3 and par.domain.cost_factors[1] > 1.2 > 0.8 > par.domain.cost_factors[0]
-    assert 0.12 <= bodies[1] / sum(bodies) <= 0.38, bodies
+    assert 0.15 <= work[1] / sum(work) <= 0.35, work          # a quarter of the work
 
 
 @pytest.mark.mpi(n=3, timeout=900)
