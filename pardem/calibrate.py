@@ -82,17 +82,9 @@ def read_compression(path: str, key: str = "--compression") -> dict:
     if cols is None:
         raise CalibrationError(f"{key}: {path} has neither the columns sigma_kPa,porosity nor strain,sigma_kPa "
                                f"(columns: {', '.join(names) or 'none'})")
-    vals = {c: [] for c in cols}
-    for n, r in enumerate(rows, start=2):
-        for c in cols:
-            try:
-                v = float(r[c])
-            except (TypeError, ValueError):
-                v = math.nan
-            if not math.isfinite(v):
-                raise CalibrationError(f"{key}: {path} line {n}: {c} = {r[c]!r} is not a number")
-            vals[c].append(v)
-    x, y = (np.array(vals[c]) for c in cols)
+    from pardem.protocols.uniaxial import number_columns
+    vals = number_columns(rows, cols, path, key)
+    x, y = (vals[c] for c in cols)
     order = np.argsort(x, kind="stable")
     return {"form": COMPRESSION_FORMS[cols], "x": x[order], "y": y[order], "columns": list(cols),
             "label": os.path.splitext(os.path.basename(path))[0]}

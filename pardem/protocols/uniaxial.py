@@ -163,6 +163,24 @@ def expand(raw: dict) -> tuple[dict, dict]:
     return cfg, uni
 
 
+def number_columns(rows: list, cols, path: str, key: str) -> dict:
+    """The columns ``cols`` of CSV ``rows`` (csv.DictReader) as float arrays; refuses a value that
+    is not a finite number with one line naming ``key``, the file and its line (ConfigError)."""
+    out = {}
+    for col in cols:
+        vals = []
+        for n, r in enumerate(rows, start=2):
+            try:
+                v = float(r[col])
+            except (TypeError, ValueError):
+                v = math.nan
+            if not math.isfinite(v):
+                raise ConfigError(f"{key}: {path} line {n}: {col} = {r[col]!r} is not a number")
+            vals.append(v)
+        out[col] = np.array(vals)
+    return out
+
+
 def read_measured(path: str, key: str) -> dict:
     """Measured flow-function points to overlay: a CSV with a header naming ``sigma1_kPa`` and
     ``sigma_u_kPa`` (kPa) and optionally ``std_kPa``; returns the columns as float arrays and a
@@ -179,18 +197,7 @@ def read_measured(path: str, key: str) -> dict:
             raise ConfigError(f"{key}: {path} has no column {col!r} (columns: {', '.join(names) or 'none'}; "
                               f"need sigma1_kPa,sigma_u_kPa[,std_kPa])")
     cols = ["sigma1_kPa", "sigma_u_kPa"] + (["std_kPa"] if "std_kPa" in names else [])
-    out = {}
-    for col in cols:
-        vals = []
-        for n, r in enumerate(rows, start=2):
-            try:
-                v = float(r[col])
-            except (TypeError, ValueError):
-                v = math.nan
-            if not math.isfinite(v):
-                raise ConfigError(f"{key}: {path} line {n}: {col} = {r[col]!r} is not a number")
-            vals.append(v)
-        out[col] = np.array(vals)
+    out = number_columns(rows, cols, path, key)
     out["label"] = os.path.splitext(os.path.basename(path))[0]      # the legend entry: the file's name
     return out
 
