@@ -470,8 +470,12 @@ class Simulation:
         r_max = self.max_element_radius()
         if self.skin is None:
             self.skin = 0.1 * 2.0 * r_max
+        # how far beyond contact a pair may act (ContactLaw.reach: JKR's neck; 0 for most laws):
+        # the pair list and the ghost layer reach that much further
+        self.contact_reach = max([0.0] + [law_of_row(r).reach(r, r_max) for r in self._used_rows(True)])
         if self.verlet is None:
-            self.verlet = VerletList(self.skin, keep_positions=False)   # _ref_pos decides rebuilds
+            self.verlet = VerletList(self.skin + self.contact_reach, keep_positions=False)   # _ref_pos decides rebuilds
+        self.verlet.skin = self.skin + self.contact_reach
         self._ready = True
         self._needs_rebuild = True
         self._forces_valid = False
@@ -483,12 +487,14 @@ class Simulation:
         return self.domain.max(local)
 
     max_template_scale = 1.0
+    contact_reach = 0.0
 
     def ghost_layer(self) -> float:
-        """Width of the ghost layer (m): two sphere radii, the skin and the largest member offset."""
+        """Width of the ghost layer (m): two sphere radii, the skin, the contact laws' reach beyond
+        contact and the largest member offset."""
         off = max([0.0] + [float(np.linalg.norm(t.offsets, axis=1).max()) * self.max_template_scale
                            for t in self.templates])
-        return 2.0 * self.max_element_radius() + self.skin + off
+        return 2.0 * self.max_element_radius() + self.skin + self.contact_reach + off
 
     # ------------------------------------------------------------ pipeline
     def _rebuild(self):
@@ -875,13 +881,13 @@ class Simulation:
         skin = self.skin
         halo = getattr(self.domain, "halo", 0.0)
         try:
-            self.verlet.skin = 2 * skin
+            self.verlet.skin = 2 * skin + self.contact_reach
             self.domain.halo = halo + skin
             self.domain.build_ghosts(self)
             place_elements(self.body_pos, self.body_quat, self.elem_body, self.elem_offset, self.elem_pos)
             self._build_pairs_and_remap([ki, kj, hist])
         finally:
-            self.verlet.skin = skin
+            self.verlet.skin = skin + self.contact_reach
             self.domain.halo = halo
         self._stats[:] = scalars["stats"]
         self._needs_rebuild = False
@@ -896,6 +902,12 @@ class Simulation:
             return
         self._pair_kernel(self.pair_history.copy(), np.zeros_like(self.body_force),
                           np.zeros_like(self.body_torque), self._stats.copy())
+
+    def acting_pairs(self) -> np.ndarray:
+        """Mask of the listed pairs that acted at the last force evaluation: touching (δ > 0) or
+        acting beyond contact (a law's ``beyond``: JKR's neck, δ <= 0 with a non-zero force). An
+        apart pair has overlap and normal force both zeroed by the pair loop."""
+        return (self.pair_overlap > 0) | (self.pair_fn != 0.0)
 
     def _pair_kernel(self, history, force, torque, stats):
         """:func:`pair_forces` over the current pair list into the given history, force, torque and

@@ -43,12 +43,12 @@ def contact_elastic_energy(sim) -> float:
 
 
 def body_contacts(sim) -> np.ndarray:
-    """Unique touching body pairs (n_c, 2) as local row indices (owned or ghost) that involve an
+    """Unique acting body pairs (n_c, 2; touching, or a law's neck beyond contact) as local row indices (owned or ghost) that involve an
     owned body; clumps count once per partner (docs/physics.md §5)."""
     v = sim.verlet
     if v is None or v.n == 0:
         return np.zeros((0, 2), np.int64)
-    touching = sim.pair_overlap > 0
+    touching = sim.acting_pairs()
     bi = sim.elem_body[v.pair_i[touching]]
     bj = sim.elem_body[v.pair_j[touching]]
     pairs = np.stack([np.minimum(bi, bj), np.maximum(bi, bj)], axis=1)

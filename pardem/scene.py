@@ -429,7 +429,7 @@ def write_state_parts(sim, directory: str):
         os.makedirs(directory, exist_ok=True)
         n = sim.n_bodies
         v = sim.verlet
-        own = (v.pair_i < sim.n_elem_owned) & (sim.pair_overlap > 0) if v is not None else np.zeros(0, bool)
+        own = (v.pair_i < sim.n_elem_owned) & sim.acting_pairs() if v is not None else np.zeros(0, bool)
         with open(path + ".tmp", "wb") as fh:
             np.savez(fh, size=dom.size, write_id=write_id,
                      id=sim.body_gid[:n], position=sim.body_pos[:n], velocity=sim.body_vel[:n],

@@ -5,7 +5,8 @@ segments between waypoints, quasi-statically (v_n = 0, so no damping), and
 every sample is evaluated by the law's own ``normal`` kernel (``pardem.contact.laws``),
 the very function the simulation's contact loops inline. When the overlap drops to
 zero or below, the contact separates and its state (plastic overlap) is
-dropped, as in the simulation.
+dropped, as in the simulation, unless the law still acts there (its ``beyond`` test:
+JKR's neck holds down to the pull-off overlap).
 """
 from __future__ import annotations
 
@@ -50,14 +51,17 @@ def drive_contact(row, overlaps, m_eff=1.0, r_eff=1.0) -> dict:
     plastic = np.zeros(n)
     dp = 0.0
     for k, delta in enumerate(overlaps):
-        if delta <= 0.0:
+        if delta <= 0.0 and not (law.beyond is not None and law.beyond(consts, float(delta), r_eff, dp)):
             dp = 0.0
             continue
         fn, base, _kt, dp, br = law.normal(consts, float(delta), 0.0, m_eff, sqrt_m, r_eff, dp)
         force[k] = fn
         limit[k] = row[P_MU] * base
         branch[k] = br
-        plastic[k] = dp if row[P_N] == 1.0 else dp ** (1.0 / row[P_N])
+        if law.plastic_overlap is not None:
+            plastic[k] = law.plastic_overlap(row, dp, r_eff)
+        else:
+            plastic[k] = dp if row[P_N] == 1.0 else dp ** (1.0 / row[P_N])
     return {"overlap": np.asarray(overlaps, float), "force": force, "friction_limit": limit,
             "branch": branch, "plastic_overlap": plastic}
 

@@ -22,8 +22,8 @@ import math
 import numpy as np
 from numba import njit
 
-from pardem.contact.laws import (contact_mu, contact_mu_roll, contact_normal, contact_row_index,
-                                 contact_tangential_damping, selector)
+from pardem.contact.laws import (contact_beyond, contact_mu, contact_mu_roll, contact_normal, contact_reaches,
+                                 contact_row_index, contact_tangential_damping, selector)
 from pardem.exact_sum import expansion_add
 from pardem.walls.geometry import wall_candidate, wall_overlap
 
@@ -138,9 +138,10 @@ def pair_forces(law, pair_i, pair_j, pair_shift, n_pairs, box_len, n_owned_elem,
     ``law``: the law selector (:func:`pair_law`): one row's consts, or the laws of ``params``
     with each pair's row ``mat_row[material_i, material_j]``. ``pair_i, pair_j, pair_shift``
     (element indices and periodic image, the partner position being ``elem_pos[j] +
-    shift*box_len``) come from the Verlet list. Writes per-pair overlap (m; 0 when apart) and
-    normal force (N), and updates ``stats`` (max δ/R and the number of touching pairs whose first
-    element is owned, so that pairs seen by two ranks count once). Forces land on ghost rows too;
+    shift*box_len``) come from the Verlet list. A pair acts while δ > 0, or at δ <= 0 where its
+    law says so (``ContactLaw.beyond``: JKR's neck). Writes per-pair overlap (m; 0 when apart) and
+    normal force (N; 0 when apart), and updates ``stats`` (max δ/R and the number of acting pairs
+    whose first element is owned, so that pairs seen by two ranks count once). Forces land on ghost rows too;
     the caller ignores them ("newton off"). ``spheres`` says that every element, ghosts included,
     is a single-sphere body at its centre with element row == body row (same results, fewer reads).
     """
@@ -166,7 +167,9 @@ def pair_forces(law, pair_i, pair_j, pair_shift, n_pairs, box_len, n_owned_elem,
         r_j = elem_radius[j]
         dist2 = dx * dx + dy * dy + dz * dz
         rsum = r_i + r_j
-        if dist2 >= rsum * rsum:
+        if dist2 >= rsum * rsum and not (contact_reaches(law) and contact_beyond(
+                law, params, contact_row_index(law, mat_row, elem_material[i], elem_material[j]),
+                rsum - math.sqrt(dist2), r_i * r_j / rsum, hist[k * n_cols + HIST_STATE] if use_history else 0.0)):
             pair_overlap[k] = 0.0
             pair_fn[k] = 0.0
             for c in range(n_cols):

@@ -34,7 +34,7 @@ File layout (root attribute ``format_version`` = 1)
         force            (N,3)  float64  total force of the last force evaluation (N)
         spheres/         member spheres of clumps (bodies with more than one sphere) only
             id (M,) int64 element id, body_id (M,) int64, position (M,3) m, radius (M,) m
-        contacts/        only with ``contacts=True``: touching sphere pairs (overlap > 0),
+        contacts/        only with ``contacts=True``: acting sphere pairs (overlap > 0, or JKR's neck),
                          each once (listed by the rank owning the first element)
             i, j (C,) int64 element ids (body = id // element_id_stride), normal_force (C,) N
             (> 0 repulsive), overlap (C,) m, plastic_overlap (C,) EEPA plastic state δ_p^n
@@ -175,12 +175,12 @@ def sphere_arrays(sim) -> dict:
 
 
 def contact_arrays(sim) -> dict:
-    """Touching pairs whose first element is owned (so each pair appears once over all ranks)."""
+    """Acting pairs (``Simulation.acting_pairs``) whose first element is owned (so each pair appears once over all ranks)."""
     v = sim.verlet
     overlap = getattr(sim, "pair_overlap", None)
     if v is None or overlap is None or overlap.shape[0] != v.n:
         return {name: np.zeros((0,) + shape, dt) for name, dt, shape, _ in CONTACT_DATASETS}
-    sel = (v.pair_i[: v.n] < sim.n_elem_owned) & (overlap > 0)
+    sel = (v.pair_i[: v.n] < sim.n_elem_owned) & sim.acting_pairs()
     hist = sim.pair_history
     plastic = hist[sel, 3] if hist is not None and hist.shape[1] > 3 else np.zeros(int(sel.sum()))
     out = {"i": v.key_i[sel], "j": v.key_j[sel], "normal_force": sim.pair_fn[sel],

@@ -36,7 +36,9 @@ P_GSTAR = 13       # Hertz effective shear modulus G* (Pa)
 P_HERTZ_BETA = 14  # Hertz ln e / sqrt(ln^2 e + pi^2) (<= 0)
 P_GAMMA_N = 15     # linear: extra viscous damping per unit m* (1/s), LAMMPS-style
 P_GAMMA_T = 16     # linear: tangential viscous damping per unit m* (1/s)
-N_PARAMS = 17
+P_LAW = 17         # first of the N_LAW_SLOTS slots a law names for itself in its own module (P_LAW + k)
+N_LAW_SLOTS = 4
+N_PARAMS = P_LAW + N_LAW_SLOTS
 
 FRICTION_ADHESIVE = 0   # |f_t| <= mu |f_hys + kadh d^chi - f0|  (EEPA default)
 FRICTION_COULOMB = 1    # |f_t| <= mu |f_n|
@@ -75,12 +77,17 @@ class ContactLaw:
     spring stiffness for T_c, N/m; 0 when the law's T_c is the materials' Rayleigh time,
     ``rayleigh_time``), ``needs_moduli`` (its materials need a Young's or shear modulus),
     ``curve_keys`` (required set, optional dict of ``pardem curve``) and ``curve_row(values)``,
-    ``reach`` (how far beyond contact the law acts, m: 0 = only while δ > 0; every law so far).
+    ``reach(row, r_max)`` (how far beyond contact a contact of this row can act, m, for spheres of
+    radius up to r_max: 0 = only while δ > 0; the pair list and the ghost layer add it; a wall
+    contact acts only while δ > 0, the wall kernels report no gap), ``plastic_overlap(row, state, R*)`` (the plastic overlap, m, a state stands for, reported
+    by ``pardem curve``; None: the state is δ_p^n with n = row[P_N]).
 
     Compiled side (``@njit(inline="always")``): ``prepare(row) -> consts`` (a namedtuple of
     class ``consts``, float64 fields, the law's hoisted constants; the first two are ``mu`` and
     ``mu_r``), ``normal(c, δ, v_n, m*, √m*, R*, state) -> (f_n, friction_base, k_t, new_state,
-    branch)`` and ``tangential_damping(c, k_t, m*, √m*) -> β_t`` (N s/m)."""
+    branch)`` and ``tangential_damping(c, k_t, m*, √m*) -> β_t`` (N s/m); a law with a reach also
+    ``beyond(c, δ, R*, state) -> bool``: does a contact at δ <= 0 with this stored state still act
+    (e.g. JKR's neck)? Without it a contact acts only while δ > 0."""
     name: str
     model_id: int
     params: tuple
@@ -96,7 +103,9 @@ class ContactLaw:
     check: Callable = field(default=lambda values: None)
     rayleigh_time: bool = False
     needs_moduli: bool = False
-    reach: float = 0.0
+    reach: Callable = field(default=lambda row, r_max: 0.0)
+    beyond: Callable | None = None
+    plastic_overlap: Callable | None = None
 
     def schema(self) -> dict:
         """Scene-file keys of the law as ``config`` schema entries {key: (kind, default)}."""
