@@ -408,6 +408,16 @@ def _cmd_view(args):
     return run_view(args.run, opts)
 
 
+def _args_warmup(p):
+    from pardem.warmup import add_arguments
+    add_arguments(p)
+
+
+def _cmd_warmup(args):
+    from pardem.warmup import main as warmup_main
+    return warmup_main(args, main)
+
+
 # name -> (handler, one-line help, add_arguments or None)
 COMMANDS = {
     "info": (_cmd_info, "print versions, MPI library, parallel HDF5 status, ranks", _args_info),
@@ -421,6 +431,8 @@ COMMANDS = {
     "submit": (_cmd_submit, "submit a workflow (uniaxial, scaling, run) to Slurm from a site profile", _args_submit),
     "view": (_cmd_view, "draw a run's snapshots with ParaView (pvpython): spheres coloured by speed, PNG files",
              _args_view),
+    "warmup": (_cmd_warmup, "compile and cache the kernels of the demo, plain scenes, uniaxial and silo runs "
+                            "(make setup runs it on 1 and 2 ranks)", _args_warmup),
 }
 
 

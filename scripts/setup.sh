@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Idempotent project setup, used by `make setup|run|test|bench`.
 #   system MPI + parallel HDF5 -> .venv -> mpi4py (source, system MPI)
-#   -> h5py (source, HDF5_MPI=ON) -> pip install -e '.[test]'
-# A second call with nothing changed only checks a stamp and imports (seconds).
+#   -> h5py (source, HDF5_MPI=ON) -> pip install -e '.[test]' -> pardem warmup (Numba kernels cached)
+# A second call with nothing changed only checks a stamp and imports (seconds); after an edit of the
+# pardem sources it compiles the kernels again (pardem warmup).
 # Cluster overrides: MPICC, MPIRUN, PARDEM_HDF5_DIR (or HDF5_DIR), PYTHON, PARDEM_VENV.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -41,8 +42,29 @@ ok_project() { [[ -x $VENV/bin/pardem ]] && "$VPY" -P -c "
 import os, sys, pardem, numpy, numba, matplotlib, tqdm, pytest, pytest_timeout
 assert os.path.realpath(pardem.__file__).startswith(os.path.realpath(sys.argv[1]) + os.sep)" "$ROOT" 2>/dev/null; }
 
+# Last step (6.), on the fast path too: compile and cache the Numba kernels of the demo, plain scenes,
+# uniaxial and silo runs, so that the first run does not wait for them (pardem/warmup.py); once per
+# state of the pardem sources. PARDEM_WARMUP=0 skips it (the first runs then compile).
+if [[ $(id -u) == 0 ]]; then export OMPI_ALLOW_RUN_AS_ROOT=1 OMPI_ALLOW_RUN_AS_ROOT_CONFIRM=1; fi
+warm() {
+    [[ ${PARDEM_WARMUP:-1} == 0 ]] ||
+        "$VPY" -P -c "import sys, pardem.warmup as w; sys.exit(0 if w.is_warm((1, 2)) else 1)" 2>/dev/null
+}
+warm_up() {
+    local t0=$SECONDS log=$VENV/pardem-warmup.log
+    log "compiling the Numba kernels (pardem warmup on 1 rank, then 2; output in ${log#$ROOT/})"
+    if "$VENV/bin/pardem" warmup --if-needed >"$log" 2>&1 &&
+       "$MPIRUN" -n 2 --oversubscribe "$VENV/bin/pardem" warmup --if-needed >>"$log" 2>&1; then
+        log "kernels compiled and cached in $((SECONDS - t0)) s"
+    else   # not fatal: the first run compiles what it needs, and the next setup tries again
+        tail -n 20 "$log" >&2
+        log "WARNING: warm-up failed after $((SECONDS - t0)) s (full output: $log); first runs will compile"
+    fi
+}
+
 # Fast path: nothing changed since the last complete run.
 if [[ -f $STAMP ]] && have_system && ok_mpi4py && ok_h5py && ok_project; then
+    warm || warm_up
     log "up to date (${STAMP#$ROOT/}); nothing to do"
     exit 0
 fi
@@ -105,4 +127,5 @@ ok_mpi4py && ok_h5py || die "pip install -e replaced the MPI builds of mpi4py/h5
 
 rm -f "$VENV"/.pardem-setup-*
 touch "$STAMP"
+warm || warm_up
 log "done (${STAMP#$ROOT/})"
