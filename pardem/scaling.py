@@ -52,7 +52,8 @@ def check_table(table: dict) -> dict:
 
 def scale_contact(c: dict, s: float, p: float, scale_stiffness: bool, scale_adhesion: bool = True) -> dict:
     """One ``[[contacts]]`` entry scaled by the rules its law declares for each parameter
-    (``Param.scaling``: "stiffness" × s, "adhesion" × s^p, else unchanged; docs/physics.md §4)."""
+    (``Param.scaling``: "stiffness" × s, "adhesion" × s^p, "adhesion_energy" × s^(p−1), so that a
+    pull-off force proportional to W R* scales as s^p; else unchanged; docs/physics.md §4)."""
     c = dict(c)
     for param in CONTACT_LAWS[c["model"]].params:
         value = c.get(param.name)
@@ -62,6 +63,8 @@ def scale_contact(c: dict, s: float, p: float, scale_stiffness: bool, scale_adhe
             c[param.name] = value * s
         elif param.scaling == "adhesion" and scale_adhesion:
             c[param.name] = value * s**p
+        elif param.scaling == "adhesion_energy" and scale_adhesion:     # a force per R*: W of JKR, DMT
+            c[param.name] = value * s**(p - 1.0)
     return c
 
 

@@ -84,7 +84,7 @@ def test_coarse_graining_follows_each_parameter_rule():
         for k, param in enumerate(law.params):
             if isinstance(param.rule, tuple):
                 continue
-            factor = {"stiffness": s, "adhesion": s**p, None: 1.0}[param.scaling]
+            factor = {"stiffness": s, "adhesion": s**p, "adhesion_energy": s**(p - 1), None: 1.0}[param.scaling]
             assert out[param.name] == (k + 1) * factor, (law.name, param.name)
         kept = scaling.scale_contact(entry, s, p, scale_stiffness=False, scale_adhesion=False)
         assert kept == entry

@@ -53,7 +53,9 @@ class Param:
     ``default``: ``REQUIRED``, ``None`` (optional, no default) or a value. ``rule``: ``">0"``,
     ``">=0"``, ``"<=0"`` (finite numbers), a tuple of allowed strings, or None (any number).
     ``scaling`` (coarse graining, ``pardem.scaling``): ``"stiffness"`` (× s with
-    ``scale_stiffness``), ``"adhesion"`` (× s^p with ``scale_adhesion``) or None (unchanged)."""
+    ``scale_stiffness``), ``"adhesion"`` (× s^p with ``scale_adhesion``), ``"adhesion_energy"``
+    (× s^(p−1) with ``scale_adhesion``: a work of adhesion, whose pull-off force ∝ W R* then scales
+    as s^p) or None (unchanged)."""
     name: str
     unit: str
     default: Any
