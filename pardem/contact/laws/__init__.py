@@ -86,7 +86,6 @@ def _per_row(name, args, body):
             env[f"normal{q}"] = law.normal
             env[f"tdamp{q}"] = law.tangential_damping
             env[f"beyond{q}"] = law.beyond
-            env[f"beyond{q}"] = law.beyond
             test = "if" if q == 0 else "elif"
             if q < len(laws) - 1:
                 lines.append(f"    {test} m == {law.model_id}:")
@@ -131,30 +130,11 @@ def _reaches(law):
     return law.beyond is not None
 
 
-def contact_reaches(sel):
-    """Does any law of the selector act beyond contact (a compile-time constant)?"""
-
-
-def contact_beyond(sel, params, r, delta, r_eff, state):
-    """Does a contact at overlap δ <= 0 (m) with stored ``state`` still act (ContactLaw.beyond)?
-    False for every law without a reach."""
-
-
-def _reaches(law):
-    return law.beyond is not None
-
-
 _NORMAL_ARGS = "sel, params, r, delta, vn, m_eff, sqrt_m, r_eff, state"
 _build_normal = _per_row("impl", _NORMAL_ARGS,
                          lambda q: f"normal{q}(prep{q}(params[r]), delta, vn, m_eff, sqrt_m, r_eff, state)")
 _build_tdamp = _per_row("impl", "sel, params, r, k_t, m_eff, sqrt_m",
                         lambda q: f"tdamp{q}(prep{q}(params[r]), k_t, m_eff, sqrt_m)")
-
-
-def _build_beyond(laws):
-    return _per_row("impl", "sel, params, r, delta, r_eff, state",
-                    lambda q: f"beyond{q}(prep{q}(params[r]), delta, r_eff, state)" if _reaches(laws[q])
-                    else "False")(laws)
 
 
 def _build_beyond(laws):
@@ -206,31 +186,6 @@ def _ol_row_index(sel, mat_row, a, b):
     if _single(sel):
         return lambda sel, mat_row, a, b: 0
     return lambda sel, mat_row, a, b: mat_row[a, b]
-
-
-@overload(contact_reaches, inline="always")
-def _ol_reaches(sel):
-    laws = [_BY_CONSTS[sel.instance_class]] if _single(sel) else _laws_of(sel)
-    if any(_reaches(law) for law in laws):
-        return lambda sel: True
-    return lambda sel: False
-
-
-@overload(contact_beyond, inline="always")
-def _ol_beyond(sel, params, r, delta, r_eff, state):
-    if _single(sel):
-        law = _BY_CONSTS[sel.instance_class]
-        if not _reaches(law):
-            return lambda sel, params, r, delta, r_eff, state: False
-        beyond = law.beyond
-
-        def impl(sel, params, r, delta, r_eff, state):
-            return beyond(sel, delta, r_eff, state)
-        return impl
-    if isinstance(sel, types.BaseTuple):
-        if not any(_reaches(law) for law in _laws_of(sel)):
-            return lambda sel, params, r, delta, r_eff, state: False
-        return _build_beyond(_laws_of(sel))
 
 
 @overload(contact_reaches, inline="always")
