@@ -33,6 +33,8 @@ LAWS: tuple[ContactLaw, ...] = tuple(import_module(f"{__name__}.{module}").LAW f
     "hertz_mindlin",
     "eepa",
     "jkr",
+    "dmt",
+    "linear_plastic",
 ))
 
 BY_NAME = {law.name: law for law in LAWS}
