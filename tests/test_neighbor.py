@@ -10,6 +10,7 @@ from pardem.neighbor import (
     max_displacement_sq,
     remap_history,
 )
+from pardem.neighbor.verlet import window_bins
 
 SKIN = 0.2
 RMAX = 1.5
@@ -129,6 +130,39 @@ def test_positions_outside_periodic_box(excursion):
     pos = p[0]
     assert np.any(pos < lo) and np.any(pos >= hi)
     check_against_reference(*p, lo, hi, np.array([True] * 3), expect_shift=True)
+
+
+@pytest.mark.parametrize("layout", ["inside", "straddling", "straddling_unwrapped"])
+def test_periodic_axis_binned_on_its_occupied_window(layout):
+    # A rank's subdomain plus ghost layer on a decomposed periodic x axis: the elements occupy
+    # a slab of the period. The grid spans only that slab (window_bins finds it), and the
+    # pairs and images are those of the all-pairs reference.
+    lo, hi = np.zeros(3), np.array([80.0, 18.0, 20.0])
+    xs = {"inside": (20.0, 45.0), "straddling": (62.0, 90.0), "straddling_unwrapped": (62.0, 90.0)}[layout]
+    p = make_packing(11, 1500, lo, hi, pos_lo=[xs[0], 0.0, 0.0], pos_hi=[xs[1], 18.0, 20.0])
+    pos = p[0]
+    if layout == "straddling":            # ghosts carry their owner's wrapped coordinates
+        pos[::3, 0] = np.mod(pos[::3, 0], 80.0)
+        assert np.any(pos[:, 0] >= 80.0) and np.any(pos[:, 0] < 10.0)
+    nb, e = window_bins(pos, 0, 0.0, 80.0, CS * (1 + 1e-10))
+    assert nb == int(80.0 // (CS * (1 + 1e-10))) and e >= 0
+    assert abs(e * 80.0 / nb - xs[0] % 80.0) < 80.0 / nb      # the window starts at the slab
+    nb_y, e_y = window_bins(pos, 1, 0.0, 18.0, CS * (1 + 1e-10))
+    assert e_y == -1                                         # y is filled: binned over its period
+    per = np.array([True, True, False])
+    check_against_reference(*p, lo, hi, per, expect_shift=True)
+
+
+def test_periodic_axis_with_a_gap_narrower_than_the_cutoff_is_binned_whole():
+    lo, hi = np.zeros(3), np.array([60.0, 18.0, 20.0])
+    p = make_packing(12, 1500, lo, hi)
+    pos = p[0]
+    keep = (pos[:, 0] < 30.0) | (pos[:, 0] > 30.0 + 0.9 * CS)
+    p = tuple(a[keep] for a in p)
+    _, body = np.unique(p[2], return_inverse=True)
+    p = (p[0], p[1], body.astype(np.int64), p[3])
+    assert window_bins(p[0], 0, 0.0, 60.0, CS * (1 + 1e-10))[1] == -1
+    check_against_reference(*p, lo, hi, np.array([True, True, False]), expect_shift=True)
 
 
 def test_elements_outside_non_periodic_box():

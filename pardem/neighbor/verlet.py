@@ -72,6 +72,75 @@ PAIR_INDEX = np.int32
 
 
 @njit(cache=True)
+def window_bins(pos, d, lo, length, width):
+    """The occupied arc of periodic axis ``d`` when it leaves an empty arc of at least ``width``.
+
+    The period ``[lo, lo + length)`` is cut into ``nb = floor(length / width)``
+    bins (each at least ``width`` [m] wide, ``width`` being the cut-off with its
+    rounding margin) and every element's wrapped coordinate marks its bin.
+    Returns ``(nb, e)``: ``e`` is the first occupied bin after the longest run of
+    empty bins (the window starts there and runs once round the period), or -1
+    when no bin is empty (or ``nb < 3``): then the grid spans the period.
+
+    No two elements within ``width`` of each other (minimum image) lie on
+    opposite sides of an empty bin, so binning the unwrapped window
+    (:func:`_window_coordinate`) as a non-periodic axis finds every pair, and
+    the window is shorter than ``length - width``, so each pair once.
+    """
+    nb = np.int64(np.floor(length / width)) if width > 0.0 else np.int64(0)
+    if nb < 3:
+        return nb, np.int64(-1)
+    occ = np.zeros(nb, np.bool_)
+    for a in range(pos.shape[0]):
+        occ[_wrapped_bin(pos[a, d], lo, length, nb)] = True
+    best = 0
+    best_end = -1
+    run = 0
+    first = -1
+    for b in range(nb):                 # empty runs; one may wrap round the end
+        if occ[b]:
+            if first < 0:
+                first = b
+            if run > best:
+                best = run
+                best_end = b
+            run = 0
+        else:
+            run += 1
+    if first < 0:                       # no element (or all NaN)
+        return nb, np.int64(-1)
+    if run + first > best:              # the run through the end of the period
+        best = run + first
+        best_end = first
+    if best == 0:
+        return nb, np.int64(-1)
+    return nb, np.int64(best_end)
+
+
+@njit(cache=True)
+def _wrapped_bin(x, lo, length, nb):
+    """Bin of the wrapped coordinate ``x`` among ``nb`` equal bins of ``[lo, lo + length)``."""
+    t = (x - lo) / length
+    t = t - np.floor(t)
+    b = np.int64(t * nb)
+    if b >= nb:
+        b = nb - 1
+    if b < 0:                           # NaN
+        b = 0
+    return b
+
+
+@njit(cache=True)
+def _window_coordinate(x, lo, length, nb, e):
+    """Coordinate [m] of ``x`` on the unwrapped window that starts at bin ``e`` (:func:`window_bins`)."""
+    wf = np.floor((x - lo) / length)
+    u = x - wf * length                 # in [lo, lo + length) up to rounding
+    if _wrapped_bin(x, lo, length, nb) < e:
+        u += length                     # the part of the window past the period's end
+    return u
+
+
+@njit(cache=True)
 def build_pairs(pos, radius, body, gid, box_lo, box_hi, periodic, skin,
                 pair_i, pair_j, pair_shift):
     """Cell-list construction of the gid-sorted Verlet pair list.
@@ -138,15 +207,37 @@ def build_pairs_ordered(pos, radius, body, order, box_lo, box_hi, periodic,
                                  "need L >= 2*(2*max_radius + skin)")
 
     # ---- grid: cell width >= cut-off; cap the total number of cells -------
-    # Periodic axis: the grid spans the period [lo, hi). Non-periodic axis:
-    # it spans the elements' extent (they may lie anywhere, also outside the
-    # box), so nothing needs clamping except for rounding at the top end.
+    # Periodic axis: the grid spans the period [lo, hi), unless the elements
+    # leave an empty arc of at least the cut-off on it (a rank's subdomain and
+    # its ghost layer on a decomposed periodic axis): then it spans only the
+    # occupied arc, unwrapped into one interval (``window_bins``). Non-periodic
+    # axis: it spans the elements' extent (they may lie anywhere, also outside
+    # the box), so nothing needs clamping except for rounding at the top end.
     glo = np.empty(3)
     gext = np.empty(3)
+    windowed = np.zeros(3, np.bool_)
+    wstart = np.zeros(3, np.int64)
+    wbins = np.ones(3, np.int64)
     for d in range(3):
         if periodic[d]:
-            glo[d] = box_lo[d]
-            gext[d] = L[d]
+            nb, e = window_bins(pos, d, box_lo[d], L[d], cs * _CELL_MARGIN)
+            if e >= 0:
+                windowed[d] = True
+                wstart[d] = e
+                wbins[d] = nb
+                mn = np.inf
+                mx = -np.inf
+                for a in range(m):
+                    u = _window_coordinate(pos[a, d], box_lo[d], L[d], nb, e)
+                    if u < mn:
+                        mn = u
+                    if u > mx:
+                        mx = u
+                glo[d] = mn
+                gext[d] = mx - mn
+            else:
+                glo[d] = box_lo[d]
+                gext[d] = L[d]
         else:
             mn = np.inf
             mx = -np.inf
@@ -201,7 +292,18 @@ def build_pairs_ordered(pos, radius, body, order, box_lo, box_hi, periodic,
     for a in range(m):
         for d in range(3):
             x = pos[a, d]
-            if periodic[d]:
+            if windowed[d]:
+                # x = u + wf*L, u in the window (its binning coordinate)
+                u = _window_coordinate(x, box_lo[d], L[d], wbins[d], wstart[d])
+                wf = np.rint((x - u) / L[d])
+                if wf != 0.0:
+                    if abs(wf) > 60.0:
+                        raise ValueError("element more than 60 box lengths "
+                                         "outside a periodic box")
+                    wrap[a, d] = np.int8(wf)
+                    any_wrap = True
+                x = u
+            elif periodic[d]:
                 wf = np.floor((x - box_lo[d]) / L[d])
                 if wf != 0.0 and wf == wf:     # (NaN: never pairs)
                     if abs(wf) > 60.0:        # keeps the int8 shift in range
@@ -267,9 +369,10 @@ def build_pairs_ordered(pos, radius, body, order, box_lo, box_hi, periodic,
     # offset and the elements' wrap counts (this is exactly the minimum image
     # for every pair within the cut-off); with 1 or 2 cells the image is
     # computed per candidate as the minimum image (rint).
-    rint0 = periodic[0] and ncell3[0] < 3
-    rint1 = periodic[1] and ncell3[1] < 3
-    rint2 = periodic[2] and ncell3[2] < 3
+    # (a windowed axis has no image ambiguity: the image is the wrap difference)
+    rint0 = periodic[0] and not windowed[0] and ncell3[0] < 3
+    rint1 = periodic[1] and not windowed[1] and ncell3[1] < 3
+    rint2 = periodic[2] and not windowed[2] and ncell3[2] < 3
     # fast path: no per-candidate image work (no element outside the
     # periodic box, no periodic axis with < 3 cells)
     fast = not (rint0 or rint1 or rint2 or any_wrap)
@@ -289,12 +392,12 @@ def build_pairs_ordered(pos, radius, body, order, box_lo, box_hi, periodic,
             nd = ncell3[d]
             c0 = ccoord[i, d]
             w = wrap[i, d]
-            if periodic[d] and nd < 3:
+            if periodic[d] and not windowed[d] and nd < 3:
                 run_lo[d, 0] = 0          # whole axis; image from rint
                 run_hi[d, 0] = nd
                 run_sh[d, 0] = 0
                 nrun[d] = 1
-            elif periodic[d]:
+            elif periodic[d] and not windowed[d]:
                 if c0 == 0:
                     run_lo[d, 0] = nd - 1
                     run_hi[d, 0] = nd
@@ -317,9 +420,10 @@ def build_pairs_ordered(pos, radius, body, order, box_lo, box_hi, periodic,
                     run_sh[d, 0] = w
                     nrun[d] = 1
             else:
+                # non-periodic, or windowed (image of j = wrap[i] - wrap[j])
                 run_lo[d, 0] = c0 - 1 if c0 > 0 else 0
                 run_hi[d, 0] = c0 + 2 if c0 + 2 < nd else nd
-                run_sh[d, 0] = 0
+                run_sh[d, 0] = w
                 nrun[d] = 1
 
         # Gather candidates: one within the cut-off is written to buffer slot
