@@ -16,7 +16,7 @@ import pytest
 
 from pardem import config, scaling
 from pardem.contact.curve import drive_contact, overlap_path
-from pardem.contact.laws import BY_NAME
+from pardem.contact.laws import BY_NAME, dmt, jkr, linear_plastic
 from pardem.contact.laws.base import P_ESTAR
 from pardem.contact.laws.dmt import dmt_row
 from pardem.contact.laws.jkr import jkr_row
@@ -236,3 +236,42 @@ def test_jkr_neck_acts_beyond_contact_in_the_pair_loop():
     assert fast[-1][0] > dc and fast[-1][1] == 0                     # broken at δ_c, parted
     dmt = _gaps(_two_spheres("dmt", 0.008, work_of_adhesion=0.05), 300)
     assert all(n == 0 for g, n, _ in dmt if g >= 0)
+
+
+def _law_energy_along(law, row, path, r_eff):
+    """Work ∮ f dδ put in along ``path`` (trapezoid), energy the law says it dissipated, and the
+    energy it stores at the end (the energy audit's terms, quasi-static: no dashpot)."""
+    c = law.prepare(row)
+    state, prev, f_prev, work, lost = 0.0, 0.0, 0.0, 0.0, 0.0
+    for d in path:
+        f, _, _, new, _ = law.normal(c, d, 0.0, 1.0, 1.0, r_eff, state)
+        lost += law.normal_dissipation(c, d, d - prev, 0.0, 1.0, 1.0, r_eff, state, new)[1]
+        work += 0.5 * (f + f_prev) * (d - prev)
+        prev, f_prev, state = d, f, new
+    return work, lost, law.stored_energy(c, path[-1], r_eff, state)[0], c, state
+
+
+@pytest.mark.parametrize("name, row, overlaps", [
+    ("jkr", jkr_row(E_STAR, G_STAR, W), np.linspace(3e-6, 0.99 * DELTA_C, 25)),
+    ("dmt", dmt_row(E_STAR, G_STAR, W), np.linspace(1e-8, 3e-6, 25)),
+    ("linear_plastic", linear_plastic_row(K1, K2, KC, PHI_F), np.linspace(1e-8, 1.5 * D_STAR, 25))])
+def test_stored_energy_is_the_integral_of_the_force(name, row, overlaps):
+    """The energy audit's stored energy: its δ-derivative at the contact's state is the spring force."""
+    law = {"jkr": jkr, "dmt": dmt, "linear_plastic": linear_plastic}[name]          # the law's kernels
+    c = law.prepare(row)
+    state = {"jkr": 1.0, "dmt": 0.0, "linear_plastic": 2 * D_STAR}[name]
+    h = 1e-11
+    for d in overlaps:
+        f, _, _, new, _ = law.normal(c, d, 0.0, 1.0, 1.0, R, state)
+        slope = (law.stored_energy(c, d + h, R, new)[0] - law.stored_energy(c, d - h, R, new)[0]) / (2 * h)
+        assert slope == pytest.approx(f, rel=1e-5, abs=1e-7 * math.pi * W * R)
+    assert abs(law.stored_energy(c, 1e-15, R, 0.0)[0]) < 1e-15     # nothing stored at touching
+
+
+def test_linear_plastic_cycle_energy_balance():
+    """Over a load-unload-reload path the work put in is what the law dissipated plus what it stores."""
+    row = linear_plastic_row(K1, K2, KC, PHI_F)
+    path = overlap_path([0.0, 0.4 * D_STAR, 0.02 * D_STAR, 1.3 * D_STAR, 0.5 * D_STAR], 5000)[1:]
+    work, lost, stored, _, _ = _law_energy_along(linear_plastic, row, path, R)
+    assert lost > 0.3 * work
+    assert work == pytest.approx(lost + stored, rel=1e-6)

@@ -49,6 +49,21 @@ def normal(c, delta, vn, m_eff, sqrt_m, r_eff, state):
 
 
 @njit(cache=True, inline="always")
+def normal_dissipation(c, delta, ddelta, vn, m_eff, sqrt_m, r_eff, state_old, state_new):
+    """(dashpot, plastic) energy (J) dissipated over a step in which δ grew by ``ddelta`` = v_n Δt (m):
+    c_n v_n Δδ; DMT is elastic (plastic 0)."""
+    sq = math.sqrt(r_eff * delta)
+    return c.c_damp * math.sqrt(2.0 * c.e_star * sq * m_eff) * vn * ddelta, 0.0
+
+
+@njit(cache=True, inline="always")
+def stored_energy(c, delta, r_eff, state):
+    """(energy (8/15)E*√R* δ^{5/2} − 2πWR* δ of the contact, J, zero at touching; S_t, N/m)."""
+    sq = math.sqrt(r_eff * delta)
+    return (8.0 / 15.0) * c.e_star * sq * delta * delta - c.pull_off_coef * r_eff * delta, 8.0 * c.g_star * sq
+
+
+@njit(cache=True, inline="always")
 def tangential_damping(c, k_t, m_eff, sqrt_m):
     """β_t = −2 √(5/6) β √(S_t m*) (N s/m)."""
     return c.c_damp * math.sqrt(k_t * m_eff)

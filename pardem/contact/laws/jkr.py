@@ -142,6 +142,34 @@ def beyond(c, delta, r_eff, state):
     return state != 0.0 and delta > -c.sep_coef * r_eff ** (1.0 / 3.0)
 
 
+@njit(cache=True, inline="always")
+def normal_dissipation(c, delta, ddelta, vn, m_eff, sqrt_m, r_eff, state_old, state_new):
+    """(dashpot, plastic) energy (J) dissipated over a step in which δ grew by ``ddelta`` = v_n Δt (m):
+    c_n v_n Δδ with the dashpot of :func:`normal`; JKR is elastic (plastic 0)."""
+    a = contact_radius(delta, r_eff, c.neck_coef)
+    return c.c_damp * math.sqrt(2.0 * c.e_star * a * m_eff) * vn * ddelta, 0.0
+
+
+@njit(cache=True, inline="always")
+def _energy_at(a, r_eff, e_star, neck_coef):
+    """∫ F dδ along the JKR curve as a function of the contact radius a (m), up to a constant (J):
+    E* (8a⁵/(15R*²) − (4/3) neck_coef a^{7/2}/R* + neck_coef² a²/2)."""
+    sa = math.sqrt(a)
+    return e_star * (8.0 * a ** 5 / (15.0 * r_eff * r_eff) - (4.0 / 3.0) * neck_coef * a * a * a * sa / r_eff
+                     + 0.5 * neck_coef * neck_coef * a * a)
+
+
+@njit(cache=True, inline="always")
+def stored_energy(c, delta, r_eff, state):
+    """(energy of the contact at overlap δ, J; S_t = 8G*a, N/m): the δ-integral of the JKR force
+    from the touching point δ = 0 (a₀ = (R* neck_coef)^{2/3}), so a forming contact starts at zero
+    and a neck holds U(δ) > 0, which is released when it breaks at δ_c."""
+    a = contact_radius(delta, r_eff, c.neck_coef)
+    a0 = (r_eff * c.neck_coef) ** (2.0 / 3.0)
+    return (_energy_at(a, r_eff, c.e_star, c.neck_coef) - _energy_at(a0, r_eff, c.e_star, c.neck_coef),
+            8.0 * c.g_star * a)
+
+
 def _reach(row, r_max):
     """|δ_c| (m) of the largest R* a contact of spheres up to r_max can have (a wall's: R* = r_max)."""
     return prepare(row).sep_coef * r_max ** (1.0 / 3.0)

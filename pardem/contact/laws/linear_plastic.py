@@ -136,6 +136,49 @@ def normal(c, delta, vn, m_eff, sqrt_m, r_eff, state):
 
 
 @njit(cache=True, inline="always")
+def _line_energy_slope(c, delta, delta_max, delta_star):
+    """∂U/∂δ_max (J/m) at fixed δ of U = k2(δ_max)(δ − δ0(δ_max))²/2 (0 at and beyond δ*)."""
+    if not delta_max < delta_star:
+        return 0.0
+    slope = (c.k2 - c.k1) / delta_star
+    k2_max, delta0 = unloading_line(c, delta_max, delta_star)
+    d0_slope = 1.0 - c.k1 / k2_max + c.k1 * delta_max * slope / (k2_max * k2_max)
+    stretch = delta - delta0
+    return 0.5 * slope * stretch * stretch - k2_max * stretch * d0_slope
+
+
+@njit(cache=True, inline="always")
+def normal_dissipation(c, delta, ddelta, vn, m_eff, sqrt_m, r_eff, state_old, state_new):
+    """(dashpot, plastic) energy (J) dissipated over a step in which δ grew by ``ddelta`` = v_n Δt (m)
+    and δ_max went from ``state_old`` to ``state_new``: β v_n Δδ and −∂U/∂δ_max·Δδ_max at the
+    midpoint of the part of the step below δ* (U of :func:`stored_energy`, which does not depend on
+    δ_max beyond δ*; positive on the virgin and the adhesive branch)."""
+    damping = c.damp * (sqrt_m * c.sqrt_k1) * vn * ddelta
+    change = state_new - state_old
+    delta_star = c.limit_coef * r_eff
+    if change == 0.0 or (state_old >= delta_star and state_new >= delta_star):
+        return damping, 0.0
+    s_lo = 0.0            # the part of the step (as a fraction of it) with δ_max below δ*
+    s_hi = 1.0
+    if state_new > delta_star:
+        s_hi = (delta_star - state_old) / change
+    elif state_old > delta_star:
+        s_lo = (delta_star - state_old) / change
+    s_mid = 0.5 * (s_lo + s_hi)
+    slope = _line_energy_slope(c, delta - (1.0 - s_mid) * ddelta, state_old + s_mid * change, delta_star)
+    return damping, -slope * change * (s_hi - s_lo)
+
+
+@njit(cache=True, inline="always")
+def stored_energy(c, delta, r_eff, state):
+    """(energy k2(δ_max)(δ − δ0)²/2 of the unloading line through the current state, J; k_t, N/m):
+    what elastic unloading along that line would return; its δ-derivative is the line's force."""
+    k2_max, delta0 = unloading_line(c, state, c.limit_coef * r_eff)
+    stretch = delta - delta0
+    return 0.5 * k2_max * stretch * stretch, c.kt
+
+
+@njit(cache=True, inline="always")
 def tangential_damping(c, k_t, m_eff, sqrt_m):
     """β_t = damp·√m*·√k_t (N s/m)."""
     return c.damp * (sqrt_m * c.sqrt_kt)
