@@ -108,6 +108,8 @@ from h5py import h5fd, h5p, h5s
 
 from pardem import __version__
 from pardem.io.errors import OutputError, writing
+from pardem.io.layout import BODY_DATASETS, CONTACT_DATASETS, SPHERE_DATASETS
+from pardem.io.xdmf import write_xdmf
 
 FORMAT_VERSION = 1
 NO_PARALLEL_ENV = "PARDEM_NO_PARALLEL_HDF5"
@@ -116,30 +118,6 @@ SERIES_CHUNK = 1024
 SPACE_MARGIN = 1 << 19   # bytes that must stay free beyond a snapshot's data (SnapshotWriter._check_space)
 SERIES_STRING = "S64"
 
-# name, dtype, per-row shape, units
-BODY_DATASETS = (
-    ("id", np.int64, (), ""),
-    ("position", np.float64, (3,), "m"),
-    ("velocity", np.float64, (3,), "m/s"),
-    ("angular_velocity", np.float64, (3,), "rad/s"),
-    ("orientation", np.float64, (4,), "quaternion w,x,y,z (body to world)"),
-    ("radius", np.float64, (), "m"),
-    ("template", np.int32, (), ""),
-    ("force", np.float64, (3,), "N"),
-)
-SPHERE_DATASETS = (
-    ("id", np.int64, (), ""),
-    ("body_id", np.int64, (), ""),
-    ("position", np.float64, (3,), "m"),
-    ("radius", np.float64, (), "m"),
-)
-CONTACT_DATASETS = (
-    ("i", np.int64, (), "element id"),
-    ("j", np.int64, (), "element id"),
-    ("normal_force", np.float64, (), "N"),
-    ("overlap", np.float64, (), "m"),
-    ("plastic_overlap", np.float64, (), "m^n (EEPA plastic state)"),
-)
 BODY_STRATEGIES = ("auto", "runs", "redistribute", "points")
 
 
@@ -420,7 +398,6 @@ class SnapshotWriter:
         with writing(self.path):
             self._init_files(mode, sim, truncate_after)
         if truncate_after is not None and self.rank == 0 and self.xdmf_path is not None:
-            from pardem.io.xdmf import write_xdmf
             with writing(self.xdmf_path):
                 write_xdmf(self.xdmf_path, os.path.basename(self.path), self.entries)
 
@@ -574,7 +551,6 @@ class SnapshotWriter:
         self.entries.append(entry)
         self.index += 1
         if self.rank == 0 and self.xdmf_path is not None:
-            from pardem.io.xdmf import write_xdmf
             t = time.perf_counter()
             with writing(self.xdmf_path):
                 write_xdmf(self.xdmf_path, os.path.basename(self.path), self.entries)

@@ -23,7 +23,7 @@ import xml.etree.ElementTree as ET
 
 import numpy as np
 
-from pardem.io.snapshot import BODY_DATASETS, SPHERE_DATASETS
+from pardem.io.layout import BODY_DATASETS, SPHERE_DATASETS
 
 BODY_ATTRIBUTES = (("radius", "Scalar"), ("id", "Scalar"), ("template", "Scalar"),
                    ("velocity", "Vector"), ("angular_velocity", "Vector"), ("force", "Vector"))
