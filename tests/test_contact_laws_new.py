@@ -275,3 +275,51 @@ def test_linear_plastic_cycle_energy_balance():
     work, lost, stored, _, _ = _law_energy_along(linear_plastic, row, path, R)
     assert lost > 0.3 * work
     assert work == pytest.approx(lost + stored, rel=1e-6)
+
+
+NEW_ROWS = {
+    "jkr": jkr_row(3e7, 1.2e7, 0.3, 0.5, mu=0.4, mu_roll=0.002),
+    "dmt_coulomb": dmt_row(3e7, 1.2e7, 0.05, 0.5, mu=0.4, friction_limit="coulomb"),
+    "linear_plastic": linear_plastic_row(2000.0, 8000.0, 400.0, 0.05, restitution=0.5, mu=0.5, mu_roll=0.005),
+}
+
+
+def _jostled_lattice(row, n_side=5, r=0.0005, seed=2):
+    """A periodic simple-cubic packing of spheres a little closer than touching, jittered, with
+    random velocities: many contacts in every state after a few hundred steps (loading, unloading,
+    adhesive branches; JKR necks stretched beyond contact)."""
+    from pardem.engine import Simulation
+    from pardem.particles.shapes import sphere_template
+    rng = np.random.default_rng(seed)
+    spacing = 2 * r * 0.999
+    box = n_side * spacing
+    sim = Simulation([0, 0, 0], [box] * 3, periodic=(True, True, True), gravity=(0, 0, 0), seed=1)
+    sim.add_material("p", 2500.0, 5e7, 0.3)
+    sim.set_contact("p", "p", row)
+    grid = (np.indices((n_side,) * 3).reshape(3, -1).T + 0.5) * spacing
+    sim.add_bodies(sphere_template(r), "p", grid + rng.uniform(-0.004, 0.004, grid.shape) * r,
+                   vel=rng.normal(0.0, 0.02, grid.shape))
+    sim.set_time_step(fraction=0.1)
+    return sim
+
+
+@pytest.mark.parametrize("name", list(NEW_ROWS))
+def test_hoisted_pair_loop_is_bitwise_the_generic_loop_for_the_new_laws(name):
+    """tests/test_pair_fast_path.py's check on the new laws: the hoisted single-row loop and the
+    per-row loop give the same bits (forces, torques, history, overlaps, normal forces, statistics)
+    on a jostled packing, JKR's necks beyond contact included."""
+    from pardem.contact.laws import selector
+    from test_pair_fast_path import _evaluate
+    sim = _jostled_lattice(NEW_ROWS[name])
+    beyond = 0
+    for _ in range(6):
+        sim.run(steps=50)
+        assert hasattr(sim._pair_law, "_fields")
+        generic = _evaluate(sim, selector(list(sim.params), hoist=False))
+        hoisted = _evaluate(sim, sim._pair_law)
+        assert int(generic[5][1]) > 50
+        for label, a, b in zip(("force", "torque", "history", "overlap", "fn", "stats"), generic, hoisted):
+            assert np.array_equal(a, b), label
+        beyond += int(np.sum((generic[3] <= 0) & (generic[4] != 0)))
+    if name == "jkr":
+        assert beyond > 0, "no JKR neck beyond contact was exercised"
