@@ -32,13 +32,16 @@ def overlap_path(waypoints, points_per_segment: int) -> np.ndarray:
     return np.concatenate(out)
 
 
-def drive_contact(row, overlaps, m_eff=1.0, r_eff=1.0) -> dict:
+def drive_contact(row, overlaps, m_eff=1.0, r_eff=1.0, speed=0.0) -> dict:
     """Evaluate the contact law of parameter row ``row`` along ``overlaps`` (m).
 
     Returns arrays ``overlap`` (m), ``force`` (hysteretic spring force, N,
     positive repulsive), ``friction_limit`` (N: μ times the model's friction
-    base), ``branch`` (EEPA branch 0/1/2, -1 for other models or no contact)
-    and ``plastic_overlap`` (m).
+    base), ``branch`` (EEPA branch 0/1/2, -1 for other models or no contact),
+    ``plastic_overlap`` (m), and the law's energy terms of the energy audit: ``stored`` (J, the
+    normal spring's energy at each sample) and ``dissipated`` (J, summed along the path: dashpot
+    and plasticity). ``speed`` (m/s, default 0: quasi-static): |dδ/dt| along the path, so the
+    force includes the normal dashpot.
     """
     row = np.asarray(row, dtype=float)
     law = law_of_row(row)
@@ -49,12 +52,24 @@ def drive_contact(row, overlaps, m_eff=1.0, r_eff=1.0) -> dict:
     limit = np.zeros(n)
     branch = np.full(n, -1, dtype=np.int64)
     plastic = np.zeros(n)
+    stored = np.zeros(n)
+    dissipated = np.zeros(n)
     dp = 0.0
+    lost = 0.0
+    previous = float(overlaps[0]) if n else 0.0
     for k, delta in enumerate(overlaps):
+        step, previous = float(delta) - previous, float(delta)
+        dissipated[k] = lost
         if delta <= 0.0 and not (law.beyond is not None and law.beyond(consts, float(delta), r_eff, dp)):
             dp = 0.0
             continue
-        fn, base, _kt, dp, br = law.normal(consts, float(delta), 0.0, m_eff, sqrt_m, r_eff, dp)
+        vn = math.copysign(speed, step) if step != 0.0 else 0.0
+        dp_old = dp
+        fn, base, _kt, dp, br = law.normal(consts, float(delta), vn, m_eff, sqrt_m, r_eff, dp)
+        e_damp, e_plastic = law.normal_dissipation(consts, float(delta), step, vn, m_eff, sqrt_m, r_eff, dp_old, dp)
+        lost += e_damp + e_plastic
+        dissipated[k] = lost
+        stored[k] = law.stored_energy(consts, float(delta), r_eff, dp)[0]
         force[k] = fn
         limit[k] = row[P_MU] * base
         branch[k] = br
@@ -63,7 +78,7 @@ def drive_contact(row, overlaps, m_eff=1.0, r_eff=1.0) -> dict:
         else:
             plastic[k] = dp if row[P_N] == 1.0 else dp ** (1.0 / row[P_N])
     return {"overlap": np.asarray(overlaps, float), "force": force, "friction_limit": limit,
-            "branch": branch, "plastic_overlap": plastic}
+            "branch": branch, "plastic_overlap": plastic, "stored": stored, "dissipated": dissipated}
 
 
 def write_curve_csv(curve: dict, path) -> None:

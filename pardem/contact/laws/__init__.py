@@ -88,6 +88,8 @@ def _per_row(name, args, body):
             env[f"normal{q}"] = law.normal
             env[f"tdamp{q}"] = law.tangential_damping
             env[f"beyond{q}"] = law.beyond
+            env[f"ndiss{q}"] = law.normal_dissipation
+            env[f"stored{q}"] = law.stored_energy
             test = "if" if q == 0 else "elif"
             if q < len(laws) - 1:
                 lines.append(f"    {test} m == {law.model_id}:")
@@ -126,6 +128,14 @@ def contact_reaches(sel):
 def contact_beyond(sel, params, r, delta, r_eff, state):
     """Does a contact at overlap δ <= 0 (m) with stored ``state`` still act (ContactLaw.beyond)?
     False for every law without a reach."""
+
+
+def contact_normal_dissipation(sel, params, r, delta, ddelta, vn, m_eff, sqrt_m, r_eff, state_old, state_new):
+    """(dashpot J, plastic J) dissipated by one contact's normal law over a step (ContactLaw.normal_dissipation)."""
+
+
+def contact_stored_energy(sel, params, r, delta, r_eff, state):
+    """(normal-spring energy J, k_t N/m) of one contact (ContactLaw.stored_energy)."""
 
 
 def _reaches(law):
@@ -213,3 +223,34 @@ def _ol_beyond(sel, params, r, delta, r_eff, state):
         if not any(_reaches(law) for law in _laws_of(sel)):
             return lambda sel, params, r, delta, r_eff, state: False
         return _build_beyond(_laws_of(sel))
+
+
+_DISS_ARGS = "sel, params, r, delta, ddelta, vn, m_eff, sqrt_m, r_eff, state_old, state_new"
+_build_dissipation = _per_row("impl", _DISS_ARGS, lambda q: f"ndiss{q}(prep{q}(params[r]), delta, ddelta, vn, m_eff, "
+                                                            f"sqrt_m, r_eff, state_old, state_new)")
+_build_stored = _per_row("impl", "sel, params, r, delta, r_eff, state",
+                         lambda q: f"stored{q}(prep{q}(params[r]), delta, r_eff, state)")
+
+
+@overload(contact_normal_dissipation, inline="always")
+def _ol_dissipation(sel, params, r, delta, ddelta, vn, m_eff, sqrt_m, r_eff, state_old, state_new):
+    if _single(sel):
+        diss = _BY_CONSTS[sel.instance_class].normal_dissipation
+
+        def impl(sel, params, r, delta, ddelta, vn, m_eff, sqrt_m, r_eff, state_old, state_new):
+            return diss(sel, delta, ddelta, vn, m_eff, sqrt_m, r_eff, state_old, state_new)
+        return impl
+    if isinstance(sel, types.BaseTuple):
+        return _build_dissipation(_laws_of(sel))
+
+
+@overload(contact_stored_energy, inline="always")
+def _ol_stored(sel, params, r, delta, r_eff, state):
+    if _single(sel):
+        stored = _BY_CONSTS[sel.instance_class].stored_energy
+
+        def impl(sel, params, r, delta, r_eff, state):
+            return stored(sel, delta, r_eff, state)
+        return impl
+    if isinstance(sel, types.BaseTuple):
+        return _build_stored(_laws_of(sel))

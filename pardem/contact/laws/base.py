@@ -89,7 +89,15 @@ class ContactLaw:
     ``mu_r``), ``normal(c, δ, v_n, m*, √m*, R*, state) -> (f_n, friction_base, k_t, new_state,
     branch)`` and ``tangential_damping(c, k_t, m*, √m*) -> β_t`` (N s/m); a law with a reach also
     ``beyond(c, δ, R*, state) -> bool``: does a contact at δ <= 0 with this stored state still act
-    (e.g. JKR's neck)? Without it a contact acts only while δ > 0."""
+    (e.g. JKR's neck)? Without it a contact acts only while δ > 0.
+
+    Energy audit (``pardem.energy``; every law provides both): ``normal_dissipation(c, δ, Δδ, v_n,
+    m*, √m*, R*, state_old, state_new) -> (dashpot J, plastic J)``, the energy the normal dashpot
+    and the law's state change dissipated over one step in which δ grew by Δδ = v_n Δt (m) and the
+    state went from state_old to state_new (no state: plastic 0.0); ``stored_energy(c, δ, R*,
+    state) -> (U J, k_t N/m)``, the energy held by the normal spring at δ and state (adhesion
+    included: the δ-integral of the law's spring force along its current branch) and the
+    tangential stiffness the shared spring's energy |f_t|²/(2 k_t) is stored with."""
     name: str
     model_id: int
     params: tuple
@@ -108,6 +116,8 @@ class ContactLaw:
     reach: Callable = field(default=lambda row, r_max: 0.0)
     beyond: Callable | None = None
     plastic_overlap: Callable | None = None
+    normal_dissipation: Callable | None = None
+    stored_energy: Callable | None = None
 
     def schema(self) -> dict:
         """Scene-file keys of the law as ``config`` schema entries {key: (kind, default)}."""

@@ -119,16 +119,23 @@ def prepare(row):
 
 
 @njit(cache=True, inline="always")
-def normal(c, delta, vn, m_eff, sqrt_m, r_eff, state):
-    """(f_n, friction base, k_t, new plastic state δ_p^n, branch); δ m, v_n m/s, m* kg, R* m,
-    ``state`` the stored δ_p^n (m^n)."""
-    f_hys, plastic_new, branch = eepa_hysteretic_force(delta, state, c.k1, c.k2, c.f0, c.kadh, c.n, c.chi)
+def normal_dashpot(c, delta, sqrt_m, r_eff):
+    """Normal dashpot β = damp·√m*·√k (N s/m), k = k1 (n = 1) or the loading slope n k1 δ^{n−1}
+    with δ floored at 10⁻³ R*."""
     if c.n == 1.0:
         sqrt_k_damp = c.sqrt_k1
     else:
         d_floor = delta if delta > 1e-3 * r_eff else 1e-3 * r_eff
         sqrt_k_damp = math.sqrt(c.n * c.k1 * d_floor ** (c.n - 1.0))
-    fn = f_hys + c.damp * (sqrt_m * sqrt_k_damp) * vn
+    return c.damp * (sqrt_m * sqrt_k_damp)
+
+
+@njit(cache=True, inline="always")
+def normal(c, delta, vn, m_eff, sqrt_m, r_eff, state):
+    """(f_n, friction base, k_t, new plastic state δ_p^n, branch); δ m, v_n m/s, m* kg, R* m,
+    ``state`` the stored δ_p^n (m^n)."""
+    f_hys, plastic_new, branch = eepa_hysteretic_force(delta, state, c.k1, c.k2, c.f0, c.kadh, c.n, c.chi)
+    fn = f_hys + normal_dashpot(c, delta, sqrt_m, r_eff) * vn
     if c.coulomb != 0.0:
         base = abs(fn)
     else:
@@ -140,6 +147,42 @@ def normal(c, delta, vn, m_eff, sqrt_m, r_eff, state):
 
 
 @njit(cache=True, inline="always")
+def _plastic_overlap(c, state):
+    """δ_p (m) of the stored state δ_p^n."""
+    return state if c.n == 1.0 else state ** (1.0 / c.n)
+
+
+@njit(cache=True, inline="always")
+def normal_dissipation(c, delta, ddelta, vn, m_eff, sqrt_m, r_eff, state_old, state_new):
+    """(dashpot, plastic) energy (J) dissipated over a step in which δ grew by ``ddelta`` = v_n Δt (m)
+    and the state went from ``state_old`` to ``state_new``: β v_n Δδ and k2 (δ − δ_p) Δ(δ_p^n) at the
+    step's midpoint (docs/physics.md §energy audit: the spring energy of :func:`stored_energy`
+    changes by f_n dδ − k2 (δ − δ_p) d(δ_p^n), so the second term is what plastic flow dissipates;
+    exact for n = 1 along a straight step)."""
+    damping = normal_dashpot(c, delta, sqrt_m, r_eff) * vn * ddelta
+    if state_new == state_old:
+        return damping, 0.0
+    d_mid = delta - 0.5 * ddelta
+    dp_mid = _plastic_overlap(c, 0.5 * (state_old + state_new))
+    return damping, c.k2 * (d_mid - dp_mid) * (state_new - state_old)
+
+
+@njit(cache=True, inline="always")
+def stored_energy(c, delta, r_eff, state):
+    """(energy of the hysteretic spring at overlap δ (m) and state δ_p^n, J; k_t, N/m):
+    f0 δ + k2 ∫_{δ_p}^{δ} (x^n − δ_p^n) dx, whose δ-derivative is the branch force on every branch
+    (virgin, unloading/reloading, adhesive; the adhesive stiffness enters through the state)."""
+    if c.n == 1.0:
+        d = delta - state
+        spring = 0.5 * c.k2 * d * d
+    else:
+        dp = state ** (1.0 / c.n)
+        n1 = c.n + 1.0
+        spring = c.k2 * ((delta ** n1 - dp ** n1) / n1 - state * (delta - dp))
+    return c.f0 * delta + spring, c.kt
+
+
+@njit(cache=True, inline="always")
 def tangential_damping(c, k_t, m_eff, sqrt_m):
     """β_t = damp·√m*·√k_t (N s/m)."""
     return c.damp * (sqrt_m * c.sqrt_kt)
@@ -148,6 +191,7 @@ def tangential_damping(c, k_t, m_eff, sqrt_m):
 LAW = ContactLaw(
     name="eepa", model_id=MODEL_ID, params=PARAMS, history=("plastic_state",), consts=EepaConsts,
     prepare=prepare, normal=normal, tangential_damping=tangential_damping, row=_row,
+    normal_dissipation=normal_dissipation, stored_energy=stored_energy,
     stiffness=lambda row: max(row[P_K1], row[P_K2], row[P_KT]), check=_check,
     curve_keys=({"k1", "k2"}, {"f0": 0.0, "kadh": 0.0, "n": 1.0, "chi": None, "mu": 0.0,
                                "friction_limit": "adhesive"}),

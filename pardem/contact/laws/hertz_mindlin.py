@@ -85,9 +85,29 @@ def normal(c, delta, vn, m_eff, sqrt_m, r_eff, state):
     """(f_n, friction base |f_n|, S_t, state 0, no branch); δ m, v_n m/s, m* kg, R* m."""
     sq = math.sqrt(r_eff * delta)
     fs = (4.0 / 3.0) * c.e_star * sq * delta
-    s_n = 2.0 * c.e_star * sq
-    fn = fs + c.c_damp * math.sqrt(s_n * m_eff) * vn
+    fn = fs + normal_dashpot(c, sq, m_eff) * vn
     return fn, abs(fn), 8.0 * c.g_star * sq, 0.0, NO_BRANCH
+
+
+@njit(cache=True, inline="always")
+def normal_dashpot(c, sq, m_eff):
+    """Normal dashpot c_n = −2 √(5/6) β √(S_n m*) with S_n = 2 E* √(R* δ), ``sq`` = √(R* δ) (N s/m)."""
+    s_n = 2.0 * c.e_star * sq
+    return c.c_damp * math.sqrt(s_n * m_eff)
+
+
+@njit(cache=True, inline="always")
+def normal_dissipation(c, delta, ddelta, vn, m_eff, sqrt_m, r_eff, state_old, state_new):
+    """(dashpot, plastic) energy (J) dissipated over a step in which δ grew by ``ddelta`` = v_n Δt (m):
+    c_n v_n Δδ, no plasticity."""
+    return normal_dashpot(c, math.sqrt(r_eff * delta), m_eff) * vn * ddelta, 0.0
+
+
+@njit(cache=True, inline="always")
+def stored_energy(c, delta, r_eff, state):
+    """(elastic energy 8/15 E* √R* δ^{5/2} of the normal spring, J; S_t = 8 G* √(R* δ), N/m)."""
+    sq = math.sqrt(r_eff * delta)
+    return (8.0 / 15.0) * c.e_star * sq * delta * delta, 8.0 * c.g_star * sq
 
 
 @njit(cache=True, inline="always")
@@ -99,5 +119,6 @@ def tangential_damping(c, k_t, m_eff, sqrt_m):
 LAW = ContactLaw(
     name="hertz_mindlin", model_id=MODEL_ID, params=(), history=(), consts=HertzConsts,
     prepare=prepare, normal=normal, tangential_damping=tangential_damping, row=_row,
+    normal_dissipation=normal_dissipation, stored_energy=stored_energy,
     stiffness=lambda row: 0.0, rayleigh_time=True, needs_moduli=True, check=_check,
     curve_keys=({"E_star", "G_star"}, {"r_eff": 1.0, "mu": 0.0}), curve_row=_curve_row)

@@ -66,14 +66,32 @@ def prepare(row):
 
 
 @njit(cache=True, inline="always")
+def normal_dashpot(c, m_eff, sqrt_m):
+    """Normal dashpot β = damp·√m*·√k_n + γ_n m* (N s/m)."""
+    if c.damp != 0.0:
+        return c.damp * (sqrt_m * c.sqrt_kn) + c.gamma_n * m_eff
+    return c.gamma_n * m_eff          # == 0 * sqrt(.) + gamma_n m*, bit for bit
+
+
+@njit(cache=True, inline="always")
 def normal(c, delta, vn, m_eff, sqrt_m, r_eff, state):
     """(f_n, friction base |f_n|, k_t, state 0, no branch); δ m, v_n m/s, m* kg."""
-    if c.damp != 0.0:
-        beta = c.damp * (sqrt_m * c.sqrt_kn) + c.gamma_n * m_eff
-    else:
-        beta = c.gamma_n * m_eff          # == 0 * sqrt(.) + gamma_n m*, bit for bit
+    beta = normal_dashpot(c, m_eff, sqrt_m)
     fn = c.kn * delta + beta * vn
     return fn, abs(fn), c.kt, 0.0, NO_BRANCH
+
+
+@njit(cache=True, inline="always")
+def normal_dissipation(c, delta, ddelta, vn, m_eff, sqrt_m, r_eff, state_old, state_new):
+    """(dashpot, plastic) energy (J) dissipated over a step in which δ grew by ``ddelta`` = v_n Δt (m):
+    β v_n Δδ, no plasticity."""
+    return normal_dashpot(c, m_eff, sqrt_m) * vn * ddelta, 0.0
+
+
+@njit(cache=True, inline="always")
+def stored_energy(c, delta, r_eff, state):
+    """(elastic energy ½ k_n δ² of the normal spring, J; k_t, N/m)."""
+    return 0.5 * c.kn * delta * delta, c.kt
 
 
 @njit(cache=True, inline="always")
@@ -87,5 +105,6 @@ def tangential_damping(c, k_t, m_eff, sqrt_m):
 LAW = ContactLaw(
     name="linear", model_id=MODEL_ID, params=PARAMS, history=(), consts=LinearConsts,
     prepare=prepare, normal=normal, tangential_damping=tangential_damping, row=_row,
+    normal_dissipation=normal_dissipation, stored_energy=stored_energy,
     stiffness=lambda row: max(row[P_K1], row[P_KT]),
     curve_keys=({"kn"}, {"mu": 0.0}), curve_row=_curve_row)
