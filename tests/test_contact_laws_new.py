@@ -284,7 +284,7 @@ NEW_ROWS = {
 }
 
 
-def _jostled_lattice(row, n_side=5, r=0.0005, seed=2):
+def _jostled_lattice(row, n_side=5, r=0.0005, seed=2, domain=None, speed=0.02, skin=None):
     """A periodic simple-cubic packing of spheres a little closer than touching, jittered, with
     random velocities: many contacts in every state after a few hundred steps (loading, unloading,
     adhesive branches; JKR necks stretched beyond contact)."""
@@ -293,12 +293,13 @@ def _jostled_lattice(row, n_side=5, r=0.0005, seed=2):
     rng = np.random.default_rng(seed)
     spacing = 2 * r * 0.999
     box = n_side * spacing
-    sim = Simulation([0, 0, 0], [box] * 3, periodic=(True, True, True), gravity=(0, 0, 0), seed=1)
+    sim = Simulation([0, 0, 0], [box] * 3, periodic=(True, True, True), gravity=(0, 0, 0), skin=skin, seed=1,
+                     domain=domain)
     sim.add_material("p", 2500.0, 5e7, 0.3)
     sim.set_contact("p", "p", row)
     grid = (np.indices((n_side,) * 3).reshape(3, -1).T + 0.5) * spacing
     sim.add_bodies(sphere_template(r), "p", grid + rng.uniform(-0.004, 0.004, grid.shape) * r,
-                   vel=rng.normal(0.0, 0.02, grid.shape))
+                   vel=rng.normal(0.0, speed, grid.shape))
     sim.set_time_step(fraction=0.1)
     return sim
 
@@ -323,3 +324,27 @@ def test_hoisted_pair_loop_is_bitwise_the_generic_loop_for_the_new_laws(name):
         beyond += int(np.sum((generic[3] <= 0) & (generic[4] != 0)))
     if name == "jkr":
         assert beyond > 0, "no JKR neck beyond contact was exercised"
+
+
+@pytest.mark.mpi(n=2, timeout=600)
+def test_jkr_rank_invariance_2_ranks():
+    """A jostled JKR packing on 2 ranks is bitwise the 1-rank run: the necks beyond contact across
+    the cut are seen through the ghost layer, which reaches the law's |δ_c| further."""
+    from mpi4py import MPI
+    from pardem.decomposition.domain import MPIDomain
+    from test_decomposition import merged, state
+    comm = MPI.COMM_WORLD
+    row = jkr_row(1e6, 4e5, 0.3, 0.5, mu=0.4)        # soft: |δ_c| (~6 µm) above the skin (2 µm)
+    kw = dict(n_side=6, seed=2, speed=0.3, skin=2e-6)
+    par = _jostled_lattice(row, domain=MPIDomain(comm, balance_every=2), **kw)
+    ser = _jostled_lattice(row, **kw)
+    beyond = 0
+    for _ in range(20):
+        par.run(steps=20)
+        ser.run(steps=20)
+        beyond += int(np.sum(ser.acting_pairs() & (ser.pair_overlap <= 0)))
+    a, b = merged(comm.allgather(state(par))), merged([state(ser)])
+    for k in a:
+        assert np.array_equal(a[k], b[k]), f"{k} differs between 2 ranks and 1 rank"
+    assert par.contacts == ser.contacts and beyond > 20 and ser.rebuilds >= 5
+    assert par.domain.halo >= 2 * 0.0005 + par.skin + par.contact_reach
