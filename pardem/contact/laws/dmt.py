@@ -72,6 +72,7 @@ def tangential_damping(c, k_t, m_eff, sqrt_m):
 LAW = ContactLaw(
     name="dmt", model_id=MODEL_ID, params=PARAMS, history=(), consts=DmtConsts,
     prepare=prepare, normal=normal, tangential_damping=tangential_damping,
+    normal_dissipation=normal_dissipation, stored_energy=stored_energy,
     row=lambda c, materials: _row(c, materials, MODEL_ID),
     stiffness=lambda row: 0.0, rayleigh_time=True, needs_moduli=True, check=_check,
     curve_keys=CURVE_KEYS, curve_row=lambda v: _curve_row(v, MODEL_ID), plastic_overlap=lambda row, state, r_eff: 0.0)

@@ -184,5 +184,6 @@ def tangential_damping(c, k_t, m_eff, sqrt_m):
 LAW = ContactLaw(
     name="jkr", model_id=MODEL_ID, params=PARAMS, history=("neck",), consts=JkrConsts,
     prepare=prepare, normal=normal, tangential_damping=tangential_damping, row=_row,
+    normal_dissipation=normal_dissipation, stored_energy=stored_energy,
     stiffness=lambda row: 0.0, rayleigh_time=True, needs_moduli=True, check=_check,
     curve_keys=CURVE_KEYS, curve_row=_curve_row, reach=_reach, beyond=beyond, plastic_overlap=lambda row, state, r_eff: 0.0)

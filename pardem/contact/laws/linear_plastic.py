@@ -193,6 +193,7 @@ def _plastic_overlap(row, state, r_eff):
 LAW = ContactLaw(
     name="linear_plastic", model_id=MODEL_ID, params=PARAMS, history=("max_overlap",), consts=LinearPlasticConsts,
     prepare=prepare, normal=normal, tangential_damping=tangential_damping, row=_row,
+    normal_dissipation=normal_dissipation, stored_energy=stored_energy,
     stiffness=lambda row: max(row[P_K1], row[P_K2], row[P_KADH], row[P_KT]), check=_check,
     curve_keys=({"k1", "k2"}, {"kc": 0.0, "phi_f": 0.05, "mu": 0.0, "friction_limit": "adhesive"}),
     curve_row=_curve_row, plastic_overlap=_plastic_overlap)
