@@ -16,6 +16,8 @@ particle–particle normal from i towards j), so one force law serves both.
   axis a, radius R_c, axial range [h_lo, h_hi] measured from p.
 * ``CONE``: inside of a cone (hopper): apex, unit axis a pointing to the
   opening, half-angle α (rad), axial range [h_lo, h_hi] from the apex.
+* ``MESH``: a triangle mesh (:mod:`pardem.walls.mesh`); no parameters here: its contacts come from
+  its own candidate list and kernels, and the analytic kernels below never report one.
 """
 from __future__ import annotations
 
@@ -26,7 +28,8 @@ from numba import njit
 PLANE = 0
 CYLINDER = 1
 CONE = 2
-WALL_TYPES = {"plane": PLANE, "cylinder": CYLINDER, "cone": CONE}
+MESH = 3
+WALL_TYPES = {"plane": PLANE, "cylinder": CYLINDER, "cone": CONE, "mesh": MESH}
 WALL_GEOM_SIZE = 10
 
 
@@ -91,7 +94,7 @@ def wall_overlap(wtype, geom, sx, sy, sz, cx, cy, cz, radius):
         if delta <= 0.0 or rho < 1e-300:
             return 0.0, 0.0, 0.0, 0.0
         return delta, qx / rho, qy / rho, qz / rho
-    else:
+    elif wtype == CONE:
         h = rx * ax + ry * ay + rz * az
         if h < geom[7] or h > geom[8]:
             return 0.0, 0.0, 0.0, 0.0
@@ -111,6 +114,7 @@ def wall_overlap(wtype, geom, sx, sy, sz, cx, cy, cz, radius):
         ny = ca * qy / rho - sa * ay
         nz = ca * qz / rho - sa * az
         return delta, nx, ny, nz
+    return 0.0, 0.0, 0.0, 0.0
 
 
 @njit(cache=True)
@@ -155,4 +159,6 @@ def wall_candidate(wtype, geom, sx, sy, sz, cx, cy, cz, radius, margin):
         rho = math.sqrt(qx * qx + qy * qy + qz * qz)
         d = rho * math.cos(geom[6]) - h * math.sin(geom[6])
         return radius + d > -margin
+    elif wtype == MESH:
+        return False
     return True

@@ -1,7 +1,7 @@
 """Wall objects and their prescribed motion (docs/physics.md §6: platens, mould, hopper).
 
 A wall is a rigid, translating surface (plane, inside of a cylinder, inside
-of a cone; see :mod:`pardem.walls.geometry`). Its motion law is evaluated once
+of a cone, see :mod:`pardem.walls.geometry`; or a triangle mesh, :mod:`pardem.walls.mesh`). Its motion law is evaluated once
 per time step on the Python side (walls are few) and gives the wall's
 velocity (m/s); the engine integrates the displacement. Motion laws:
 
@@ -25,7 +25,7 @@ from typing import Callable
 
 import numpy as np
 
-from pardem.walls.geometry import CONE, CYLINDER, PLANE, WALL_GEOM_SIZE
+from pardem.walls.geometry import WALL_GEOM_SIZE, WALL_TYPES
 
 
 class Motion:
@@ -108,12 +108,14 @@ class FunctionOfTime(Motion):
 
 @dataclass
 class Wall:
-    """A rigid wall: ``kind`` in {"plane", "cylinder", "cone"}; see the geometry module.
+    """A rigid wall: ``kind`` in {"plane", "cylinder", "cone", "mesh"}; see the geometry module.
 
     Plane: ``point``, ``normal`` (into the particle side), ``disk_radius``
     (0 = infinite), ``hole_radius`` (orifice, 0 = none).
     Cylinder: ``point`` on the axis, ``axis``, ``radius``, ``h_range``.
     Cone: ``point`` = apex, ``axis`` (towards the opening), ``half_angle`` (rad), ``h_range``.
+    Mesh: ``mesh``, a :class:`pardem.walls.mesh.TriangleMesh` in its reference pose (m); the
+    motion law translates it.
     """
 
     name: str
@@ -129,9 +131,17 @@ class Wall:
     hole_radius: float = 0.0
     motion: Motion = field(default_factory=Fixed)
     active: bool = True
+    mesh: object = None
+
+    @property
+    def n_history_slots(self) -> int:
+        """Contact-history slots per sphere: one per mesh patch, one for an analytic wall."""
+        return self.mesh.n_patches if self.kind == "mesh" else 1
 
     def geom_vector(self) -> np.ndarray:
         g = np.zeros(WALL_GEOM_SIZE)
+        if self.kind == "mesh":
+            return g
         g[0:3] = self.point
         if self.kind == "plane":
             n = np.asarray(self.normal, float)
@@ -148,7 +158,7 @@ class Wall:
 
     @property
     def type_id(self) -> int:
-        return {"plane": PLANE, "cylinder": CYLINDER, "cone": CONE}[self.kind]
+        return WALL_TYPES[self.kind]
 
     def area(self) -> float:
         """Loaded area used for stresses (m²): disk area of a finite plane."""

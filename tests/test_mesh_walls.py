@@ -1,0 +1,292 @@
+"""Triangle-mesh walls from STL (issue 26): reading meshes, sphere–triangle contact at
+faces, edges and vertices (one contact per patch), candidate lists, a meshed floor against the
+analytic plane, a sphere rolling across shared edges, rank invariance."""
+import math
+
+import numpy as np
+import pytest
+from stl import mesh as stl_mesh
+
+from pardem.contact.models import eepa_row, linear_row
+from pardem.engine import Simulation
+from pardem.insertion import BoxRegion, insert_random
+from pardem.particles.shapes import sphere_template
+from pardem.walls.mesh import (MAX_PATCHES, _distance2_to_triangle, load_mesh, mesh_candidates,
+                               mesh_patch_contacts, patch_scratch)
+from pardem.walls.walls import ConstantVelocity, Wall
+
+D = 1e-3
+
+
+def write_stl(path, triangles, ascii=False):
+    """An STL file of ``triangles`` ((n, 3, 3), m) through numpy-stl."""
+    m = stl_mesh.Mesh(np.zeros(len(triangles), dtype=stl_mesh.Mesh.dtype))
+    m.vectors[:] = np.asarray(triangles, dtype=np.float32)
+    m.save(str(path), mode=stl_mesh.stl.Mode.ASCII if ascii else stl_mesh.stl.Mode.BINARY)
+    return str(path)
+
+
+def grid_triangles(lo, hi, n, z=0.0):
+    """A square [lo, hi]² at height z cut into n × n squares of two triangles each."""
+    xs = np.linspace(lo, hi, n + 1)
+    tris = []
+    for i in range(n):
+        for j in range(n):
+            a, b = (xs[i], xs[j], z), (xs[i + 1], xs[j], z)
+            c, d = (xs[i + 1], xs[j + 1], z), (xs[i], xs[j + 1], z)
+            tris += [(a, b, c), (a, c, d)]
+    return np.array(tris)
+
+
+def contacts(mesh, p, radius):
+    """(patch, delta, normal) of a sphere at ``p`` against every triangle of ``mesh``."""
+    out_patch = np.zeros(MAX_PATCHES, np.int64)
+    out_delta = np.zeros(MAX_PATCHES)
+    out_normal = np.zeros((MAX_PATCHES, 3))
+    n = mesh_patch_contacts(p[0], p[1], p[2], radius, np.arange(mesh.n_triangles), mesh.vertices,
+                            mesh.triangles, mesh.tri_patch, mesh.vertex_patch_start, mesh.vertex_patches,
+                            out_patch, out_delta, out_normal, *patch_scratch())
+    return out_patch[:n], out_delta[:n], out_normal[:n]
+
+
+# ---------------------------------------------------------------- reading and refusing
+def test_ascii_and_binary_stl_read_alike_and_weld(tmp_path):
+    tri = grid_triangles(-1.0, 1.0, 3)
+    a = load_mesh(write_stl(tmp_path / "a.stl", tri, ascii=True))
+    b = load_mesh(write_stl(tmp_path / "b.stl", tri))
+    assert a.n_triangles == b.n_triangles == 18
+    assert a.vertices.shape == (16, 3) and np.array_equal(a.vertices, b.vertices)   # welded: 4 x 4 grid
+    assert a.n_patches == 1                                                          # one flat patch
+
+
+def test_transform_scale_rotate_translate(tmp_path):
+    f = write_stl(tmp_path / "t.stl", [[(0, 0, 0), (1, 0, 0), (0, 1, 0)]])
+    m = load_mesh(f, scale=2.0, rotate_deg=(0.0, 0.0, 90.0), translate=(1.0, 0.0, 3.0))
+    got = sorted(map(tuple, np.round(m.vertices, 12)))
+    assert got == sorted([(1.0, 0.0, 3.0), (1.0, 2.0, 3.0), (-1.0, 0.0, 3.0)])
+
+
+# ---------------------------------------------------------------- contact geometry
+def test_closest_point_features():
+    v = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]])
+    t = np.array([[0, 1, 2]])
+    for p, q, feat in [((0.2, 0.2, 1.0), (0.2, 0.2, 0), 0), ((0.5, -1, 0), (0.5, 0, 0), 1),
+                       ((1, 1, 0.5), (0.5, 0.5, 0), 2), ((-1, 0.5, 0), (0, 0.5, 0), 3),
+                       ((-1, -1, 0), (0, 0, 0), 4), ((2, -0.1, 0), (1, 0, 0), 5), ((-0.1, 3, 0), (0, 1, 0), 6)]:
+        d2, qx, qy, qz, f = _distance2_to_triangle(v, t, 0, *p)
+        assert f == feat and np.allclose((qx, qy, qz), q) and d2 == pytest.approx(np.sum((np.array(p) - q) ** 2))
+
+
+def test_one_contact_over_shared_edges_and_vertices(tmp_path):
+    """A triangulated plane pushes a sphere once wherever it is: over a face, a shared edge, or a
+    vertex shared by six triangles, with the plane's overlap and normal."""
+    m = load_mesh(write_stl(tmp_path / "f.stl", grid_triangles(-1.0, 1.0, 4)))
+    r, h = 0.3, 0.2
+    for x, y in [(0.1, 0.3), (0.25, 0.25), (0.0, 0.0), (0.5, 0.1), (0.5, 0.5), (0.49, 0.01)]:
+        patch, delta, normal = contacts(m, (x, y, h), r)
+        assert patch.tolist() == [0]
+        assert delta[0] == pytest.approx(r - h, rel=1e-12) and np.allclose(normal[0], (0, 0, -1), atol=1e-12)
+
+
+def test_concave_corner_two_contacts_convex_ridge_one(tmp_path):
+    """Floor and side wall meeting at a right angle (a concave crease): a sphere in the corner gets
+    both contacts, one over the floor alone one. A convex ridge (roof at 90°): one contact above the
+    ridge line, and one over a face while the other face's ridge edge is within reach too."""
+    floor = grid_triangles(0.0, 1.0, 2)
+    side = floor[:, :, [2, 1, 0]]                         # the plane x = 0 (facing +x), y, z in [0, 1]
+    corner = load_mesh(write_stl(tmp_path / "corner.stl", np.concatenate([floor, side])))
+    assert corner.n_patches == 2
+    patch, delta, normal = contacts(corner, (0.2, 0.5, 0.25), 0.3)
+    assert patch.tolist() == [0, 1] and delta == pytest.approx([0.05, 0.1])
+    assert np.allclose(normal, [[0, 0, -1], [-1, 0, 0]])
+    patch, delta, _ = contacts(corner, (0.4, 0.5, 0.2), 0.3)    # floor only: centre 0.4 from the side
+    assert patch.tolist() == [0] and delta == pytest.approx([0.1])
+    # roof: two planes through the ridge x = 0.5, z = 0.5 at ±45°
+    s = 0.5
+    left = [[(0, 0, 0), (s, 0, s), (s, 1, s)], [(0, 0, 0), (s, 1, s), (0, 1, 0)]]
+    right = [[(s, 0, s), (1, 0, 0), (1, 1, 0)], [(s, 0, s), (1, 1, 0), (s, 1, s)]]
+    roof = load_mesh(write_stl(tmp_path / "roof.stl", left + right))
+    assert roof.n_patches == 2
+    patch, delta, normal = contacts(roof, (0.5, 0.5, 0.7), 0.3)  # above the ridge: both nearest points on it
+    assert len(patch) == 1 and delta[0] == pytest.approx(0.1) and np.allclose(normal[0], (0, 0, -1))
+    # over the left face; the right face's nearest point (on the ridge, nearer than r) is left out
+    patch, delta, _ = contacts(roof, (0.2, 0.5, 0.45), 0.35)
+    assert patch.tolist() == [0] and delta[0] == pytest.approx(0.35 - 0.25 / math.sqrt(2))
+
+
+def test_candidates_are_the_triangles_within_reach(tmp_path):
+    """The binned candidate list holds exactly the triangles nearer than radius + margin (brute force)."""
+    rng = np.random.default_rng(4)
+    tri = grid_triangles(-1.0, 1.0, 10)
+    tri[:, :, 2] = 0.05 * np.sin(3 * tri[:, :, 0]) * np.cos(2 * tri[:, :, 1])   # a bumpy floor
+    m = load_mesh(write_stl(tmp_path / "b.stl", tri))
+    m.bin(0.2)
+    pos = rng.uniform([-1.2, -1.2, -0.3], [1.2, 1.2, 0.3], (300, 3))
+    rad = rng.uniform(0.02, 0.1, 300)
+    shift = (0.01, -0.02, 0.03)
+    cand_elem = np.zeros(300, np.int64)
+    cand_start = np.zeros(301, np.int64)
+    cand_tris = np.zeros(300 * m.n_triangles, np.int64)
+    n, _ = mesh_candidates(300, pos, rad, *shift, 0.1, m.vertices, m.triangles, m.grid_lo, m.cell_size,
+                           m.grid_dims, m.cell_start, m.cell_tris, cand_elem, cand_start, cand_tris)
+    got = {int(cand_elem[k]): cand_tris[cand_start[k]:cand_start[k + 1]].tolist() for k in range(n)}
+    for i in range(300):
+        p = pos[i] - shift
+        want = [t for t in range(m.n_triangles)
+                if _distance2_to_triangle(m.vertices, m.triangles, t, *p)[0] < (rad[i] + 0.1) ** 2]
+        assert got.get(i, []) == want
+    assert 0 < n < 300
+
+
+# ---------------------------------------------------------------- scenes
+def _bed(floor, tmp_path, n_side=3, layers=2, mu=0.3, steps=15000):
+    """Spheres settling on a floor: the analytic plane z = 0 or a triangulated one."""
+    sim = Simulation([-0.004, -0.004, -0.001], [0.004, 0.004, 0.01], periodic=(True, True, False),
+                     gravity=(0, 0, -9.81), seed=1)
+    sim.add_material("p", 2500.0)
+    sim.add_material("w", 7800.0)
+    row = linear_row(3000.0, 3000.0 * 2 / 7, 0.1, mu=mu, mu_roll=0.01, gamma_n=50.0, gamma_t=20.0)
+    sim.set_contact("p", "p", row)
+    sim.set_contact("p", "w", row)
+    if floor == "plane":
+        sim.add_wall(Wall("floor", "plane", "w", point=(0, 0, 0), normal=(0, 0, 1)))
+    else:
+        f = write_stl(tmp_path / "floor.stl", grid_triangles(-0.004, 0.004, 5))
+        sim.add_wall(Wall("floor", "mesh", "w", mesh=load_mesh(f)))
+    rng = np.random.default_rng(2)
+    xs = np.linspace(-0.0025, 0.0025, n_side)
+    pos = np.array([[x, y, 0.0006 + 0.0012 * k] for k in range(layers) for x in xs for y in xs])
+    pos[:, :2] += rng.uniform(-1e-4, 1e-4, (len(pos), 2))
+    sim.add_bodies(sphere_template(0.5 * D), "p", pos)
+    sim.set_time_step(fraction=0.2)
+    sim.step(steps)
+    return sim
+
+
+def test_meshed_floor_gives_the_plane_base_force(tmp_path):
+    """A settled bed on a triangulated floor (50 triangles, spheres over faces, edges and vertices)
+    carries its weight as on the analytic plane: base force within 1e-9 of the plane's (relative)
+    and within 1 % of the weight."""
+    plane = _bed("plane", tmp_path)
+    mesh = _bed("mesh", tmp_path)
+    weight = float(plane.body_mass[:plane.n_bodies].sum()) * 9.81
+    f_plane, f_mesh = -plane.wall_force[0, 2], -mesh.wall_force[0, 2]
+    assert abs(f_plane / weight - 1) < 0.01, (f_plane, weight)
+    assert abs(f_mesh / f_plane - 1) < 1e-9, (f_mesh, f_plane)
+    assert mesh.wall_contacts[0] == plane.wall_contacts[0] >= 9
+
+
+def test_sphere_rolls_across_shared_edges_without_a_force_spike(tmp_path):
+    """A sphere launched sliding (and spinning up) over a triangulated floor crosses shared edges and
+    vertices: the normal force stays at m g to round-off (no spike, no drop), and the path is the
+    analytic plane's (the tangential spring carried from triangle to triangle)."""
+    runs = {}
+    for floor in ("plane", "mesh"):
+        sim = Simulation([-0.01, -0.01, -0.001], [0.01, 0.01, 0.01], gravity=(0, 0, -9.81), seed=1)
+        sim.add_material("p", 2500.0)
+        sim.add_material("w", 7800.0)
+        row = linear_row(3000.0, 3000.0 * 2 / 7, 0.5, mu=0.3, gamma_n=5.0, gamma_t=2.0)
+        sim.set_contact("p", "p", row)
+        sim.set_contact("p", "w", row)
+        if floor == "plane":
+            sim.add_wall(Wall("floor", "plane", "w", point=(0, 0, 0), normal=(0, 0, 1)))
+        else:
+            f = write_stl(tmp_path / "floor.stl", grid_triangles(-0.003, 0.003, 12))   # 0.5 mm squares
+            sim.add_wall(Wall("floor", "mesh", "w", mesh=load_mesh(f)))
+        tmpl = sphere_template(0.5 * D)
+        mg = 9.81 * 2500.0 * math.pi / 6 * D**3
+        delta0 = mg / 3000.0                                 # resting overlap
+        sim.add_bodies(tmpl, "p", [[-0.0015, -0.0011, 0.5 * D - delta0]], vel=[[0.4, 0.3, 0.0]])
+        sim.set_time_step(fraction=0.1)
+        fz, xy = [], []
+        for _ in range(2500):
+            sim.step(1)
+            fz.append(-sim.wall_force[0, 2])
+            xy.append(sim.body_pos[0].copy())
+        runs[floor] = (np.array(fz), np.array(xy), sim)
+    fz, xy, mesh_sim = runs["mesh"]
+    crossed = len(set(map(tuple, np.floor(xy[:, :2] / 0.0005).astype(int))))
+    assert crossed >= 3                                                # several squares (edges) crossed
+    assert np.max(np.abs(fz - runs["plane"][0])) < 1e-9 * mg
+    assert np.max(np.abs(xy - runs["plane"][1])) < 1e-12
+    assert np.linalg.norm(mesh_sim.wall_history[0, 1, :3]) > 0.29 * mg    # sliding: the spring at μ F_n
+
+
+def _mesh_scene(tmp_path, n_bodies=200, domain=None):
+    """Spheres (EEPA, friction, plastic history) in a V-shaped meshed trough (two patches, a concave
+    crease) under a meshed lid moving down; periodic along the trough."""
+    a = 0.006
+    left = [[(-a, 0, a), (0, 0, 0), (0, 0.01, 0)], [(-a, 0, a), (0, 0.01, 0), (-a, 0.01, a)]]
+    right = [[(0, 0, 0), (a, 0, a), (a, 0.01, a)], [(0, 0, 0), (a, 0.01, a), (0, 0.01, 0)]]
+    trough = write_stl(tmp_path / "trough.stl", np.array(left + right))
+    lid = write_stl(tmp_path / "lid.stl", grid_triangles(-0.007, 0.017, 6, z=0.0))
+    sim = Simulation([-a, 0.0, -0.001], [a, 0.01, 0.012], periodic=(False, True, False), gravity=(0, 0, -9.81),
+                     seed=1, domain=domain)
+    sim.add_material("p", 2500.0)
+    sim.add_material("w", 7800.0)
+    sim.set_contact("p", "p", eepa_row(1000.0, 3500.0, -0.001, 0.0, mu=0.5, mu_roll=0.001))
+    sim.set_contact("p", "w", eepa_row(1000.0, 3500.0, 0.0, 0.0, mu=0.3))
+    sim.add_wall(Wall("trough", "mesh", "w", mesh=load_mesh(trough, crease_angle_deg=20.0)))
+    sim.add_wall(Wall("lid", "mesh", "w", mesh=load_mesh(lid, translate=(-0.005, 0.0, 0.0115)),
+                      motion=ConstantVelocity((0, 0, -0.2))))
+    rng = np.random.default_rng(3)
+    tmpl = sphere_template(0.5 * D)
+    com, quat = insert_random(rng, BoxRegion((-0.003, 0.0, 0.004), (0.003, 0.01, 0.0105)), tmpl, n_bodies)
+    sim.add_bodies(tmpl, "p", com, quat=quat, vel=[0, 0, -1.5])
+    sim.set_time_step(fraction=0.2)
+    return sim
+
+
+def test_mesh_scene_runs_with_patch_history(tmp_path):
+    sim = _mesh_scene(tmp_path, 120)
+    assert sim.walls[0].mesh.n_patches == 2
+    sim.run(steps=1500)
+    assert sim.wall_history.shape[1] == 2 + 2 + 1          # a slot per wall, then the patches
+    assert (sim.wall_history[:, 2:4, 3] > 0).sum() > 0      # plastic history on the trough patches
+    assert sim.wall_contacts[0] > 0 and sim.wall_force[0, 2] < 0
+
+
+@pytest.mark.mpi(n=2, timeout=600)
+def test_mesh_walls_rank_invariant_2_ranks(mpi_tmp_path):
+    """The trough scene on 2 ranks is bitwise the 1-rank run: bodies, wall history, wall forces."""
+    from mpi4py import MPI
+    from pardem.decomposition.domain import MPIDomain
+    comm = MPI.COMM_WORLD
+    here = mpi_tmp_path / f"rank{comm.rank}"       # each rank writes its own STL files
+    here.mkdir()
+    par = _mesh_scene(here, domain=MPIDomain(comm, balance_every=3))
+    par.run(steps=1500)
+    ser = _mesh_scene(here)
+    ser.run(steps=1500)
+
+    def rows(sim):
+        n, m = sim.n_bodies, sim.n_elem_owned
+        return sim.body_gid[:n], sim.body_pos[:n], sim.body_vel[:n], sim.body_omega[:n], sim.wall_history[:m]
+
+    parts = comm.allgather(rows(par))
+    gid = np.concatenate([p[0] for p in parts])
+    order = np.argsort(gid)
+    for k, name in enumerate(("gid", "pos", "vel", "omega", "wall_history")):
+        got = np.concatenate([p[k] for p in parts])[order]
+        assert np.array_equal(got, rows(ser)[k][np.argsort(ser.body_gid[:ser.n_bodies])]), name
+    assert np.array_equal(par.wall_force, ser.wall_force)
+    assert par.domain.migrations > 0 and (ser.wall_history[:, 2:, 3] > 0).any()
+
+
+def test_mesh_restart_continues_bitwise(tmp_path):
+    """A checkpoint of the trough scene (mesh pose = the wall's shift, patch history) restored into
+    a fresh scene continues bitwise as the uninterrupted run."""
+    import json
+    run = _mesh_scene(tmp_path, 120)
+    run.run(steps=900)
+    arrays, scalars = run.checkpoint_state()
+    arrays = {k: np.array(v, copy=True) for k, v in arrays.items()}
+    scalars = json.loads(json.dumps(scalars))
+    assert scalars["wall_shift"][1][2] < 0                  # the lid has moved
+    restored = _mesh_scene(tmp_path, 120)
+    restored.restore_state([arrays], scalars)
+    run.run(steps=600)
+    restored.run(steps=600)
+    for name in ("body_pos", "body_vel", "body_angmom", "wall_history", "wall_shift", "wall_force"):
+        assert np.array_equal(getattr(run, name), getattr(restored, name)), name
+    assert (run.wall_history[:, 2:4, 3] > 0).any()
