@@ -6,11 +6,7 @@ below, the particle count, for protocol presets the inertial number
 I = γ̇ d / √(P/ρ) each loading stage will reach, and the expected wall time on
 this machine from a short timed run of the actual scene.
 
-Guidance, measured in experiments/stability/README.md (docs/physics.md §3): Δt ≤ 0.3 T_c keeps results
-unchanged (the default is 0.1); 0.4 T_c stays within the sample-to-sample scatter; at 0.5 T_c a
-paired-sphere uniaxial sample collapses (porosity −0.09, σ_u −90 %) without any instability
-being detected, 0.6–0.7 T_c fills never settle, and the engine's overlap check stops the run only
-at 0.9 T_c. Hence "risky" above DT_SAFE and "too large" above DT_WARN = 0.4.
+The guidance (Δt against T_c, the quasi-static limit of I) is :mod:`pardem.stability`'s.
 
 Inertial numbers are estimated the way the uniaxial protocol measures them for its warning: the
 largest I = γ̇ d / √(P/ρ) of a stage over the rows whose stress exceeds 5 % of the stage's peak,
@@ -19,14 +15,14 @@ porosity). Quasi-static needs I < 1e-3.
 """
 from __future__ import annotations
 
-import math
 import time
 
-DT_SAFE = 0.3
-DT_WARN = 0.4
-INERTIAL_LIMIT = 1e-3
-# what the uniaxial protocol's inertial-number warning looks at: rows above 5 % of the stage's peak stress
-STRESS_FLOOR = 0.05
+from pardem.config import validate
+from pardem.protocols.silo import expand as expand_silo
+from pardem.protocols.uniaxial import expand as expand_uniaxial
+from pardem.scene import Scene
+from pardem.stability import INERTIAL_LIMIT, STRESS_FLOOR, dt_verdict, inertial_number
+
 # assumed before a run to turn speeds into strain rates and to guess the unconfined peak; measured on
 # tests/data/uniaxial_tiny.toml at 8 kPa: porosity 0.60 at the platen's first contact (H = 11.3 mm),
 # 0.53 after unloading (H = 9.5 mm), σ_u/σ1 = 0.24; limestone 16 and 36 kPa: σ_u/σ1 = 0.14, 0.09
@@ -35,41 +31,14 @@ POROSITY_UNCONFINED = 0.5
 SIGMA_U_RATIO = 0.2
 
 
-def _verdict_dt(frac: float) -> str:
-    if frac <= DT_SAFE:
-        return "ok"
-    if frac <= DT_WARN:
-        return f"risky: above {DT_SAFE} T_c results start to change"
-    return (f"too large: above {DT_WARN} T_c expect wrong results (paired spheres collapse at 0.5 T_c "
-            f"without any instability being detected; the overlap check fires only near 0.9 T_c)")
-
-
-def dt_warning(dt: float, frac: float) -> str | None:
-    """The warning a run prints before its first step when Δt (s) is ``frac`` T_c > DT_WARN, else None."""
-    if frac <= DT_WARN:
-        return None
-    return (f"time step {dt:.3g} s is {frac:.2f} T_c (> {DT_WARN} T_c): expect wrong results; the "
-            f"time-step study (experiments/stability) saw paired spheres collapse at 0.5 T_c without any "
-            f"instability being detected")
-
-
-def inertial_number(speed, height, d, stress, density) -> float:
-    """I = γ̇ d / √(P/ρ) with γ̇ = v/H (docs/physics.md §3)."""
-    return (speed / height) * d / math.sqrt(stress / density)
-
-
 def check(raw: dict, timing_steps: int = 300) -> dict:
     """Estimate T_c, Δt/T_c, counts, inertial numbers and wall time of a configuration (serial)."""
-    from pardem.config import validate
-    from pardem.scene import Scene
     protocol = None
     if "uniaxial" in raw:
-        from pardem.protocols.uniaxial import expand
-        cfg, proto = expand(raw)
+        cfg, proto = expand_uniaxial(raw)
         protocol = "uniaxial"
     elif "silo" in raw:
-        from pardem.protocols.silo import expand
-        cfg, proto = expand(raw)
+        cfg, proto = expand_silo(raw)
         protocol = "silo"
     else:
         cfg, proto = validate(raw), None
@@ -81,7 +50,7 @@ def check(raw: dict, timing_steps: int = 300) -> dict:
     t_c = sim.critical_time_step()
     n = sim.n_bodies + sum(p["remaining"] for p in scene.pending)
     report = {"protocol": protocol, "bodies": int(n), "spheres": int(sim.elem_pos.shape[0]), "critical_time_step_s": t_c,
-              "dt_s": dt, "dt_fraction_of_tc": frac, "dt_verdict": _verdict_dt(frac), "stages": []}
+              "dt_s": dt, "dt_fraction_of_tc": frac, "dt_verdict": dt_verdict(frac), "stages": []}
     if protocol == "uniaxial":
         d = proto["particle_diameter"]
         rho = cfg["materials"][cfg["species"][proto["species"]]["material"]]["density"]

@@ -24,8 +24,8 @@ from __future__ import annotations
 import copy
 import math
 
-from pardem.config import ConfigError
 from pardem.contact.laws import BY_NAME as CONTACT_LAWS
+from pardem.schema import ConfigError, _check_table
 
 SCALING = {"reference_radius": ("num", None), "radius": ("num", None), "adhesion_exponent": ("num", 2.0),
            "scale_stiffness": ("bool", True), "scale_adhesion": ("bool", True)}
@@ -37,7 +37,6 @@ def factor(table: dict) -> float:
 
 def check_table(table: dict) -> dict:
     """Validate a ``[scaling]`` table; returns it with defaults filled in."""
-    from pardem.config import _check_table
     t = _check_table(table, SCALING, "scaling")
     for key in ("reference_radius", "radius"):
         if key not in t:

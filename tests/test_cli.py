@@ -60,7 +60,7 @@ def test_run_command_writes_summary_and_resolved_config(tmp_path):
 
 
 def test_run_warns_before_the_first_step_when_the_time_step_is_too_large(tmp_path):
-    from pardem.check import DT_WARN
+    from pardem.stability import DT_WARN
     args = ["run", "experiments/examples/rainfall_mould.toml", "--steps", "10", "--set", "insert.0.count=20",
             "--set", "insert.0.batch=20"]
     r = _pardem(*args, "--out", str(tmp_path / "big"), "--set", f"simulation.dt_fraction={DT_WARN + 0.05}")

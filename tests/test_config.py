@@ -129,7 +129,7 @@ def test_overrides():
 
 def test_integer_and_float_spellings_are_the_same_physics():
     """`--set contacts.0.k2=3500` and `k2 = 3500.0` resolve alike, so a restart with either is accepted."""
-    from pardem.scene import config_fingerprint
+    from pardem.config import config_fingerprint
     path = Path(__file__).resolve().parent / "data" / "compaction_small.toml"
     as_float = config.validate(config.load_raw(str(path), ["contacts.0.mu=1.0", "simulation.gravity=[0.0, 0.0, -9.0]"]))
     as_int = config.validate(config.load_raw(str(path), ["contacts.0.mu=1", "simulation.gravity=[0, 0, -9]"]))

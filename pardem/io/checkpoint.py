@@ -40,7 +40,9 @@ import uuid
 
 import numpy as np
 
+from pardem.config import config_fingerprint, first_difference, physics_sections
 from pardem.io.errors import writing
+from pardem.walls import walls
 
 FORMAT_VERSION = 1
 
@@ -91,7 +93,6 @@ def motion_spec(motion) -> dict:
 
 def motion_from_spec(spec: dict, current):
     """The motion law ``spec`` describes; ``current`` (the scene's) is kept when the spec holds a function."""
-    from pardem.walls import walls
     if spec.get("callable"):
         if type(current).__name__ != spec["kind"]:
             raise CheckpointError(f"checkpoint: a wall moved by a {spec['kind']} that cannot be rebuilt")
@@ -261,7 +262,6 @@ def restore_checkpoint(scene, path: str, option: str = "--restart", loaded=None)
     Restores the bodies and contact history (Simulation.restore_state), the
     decomposition's rebuild counter, the pending insertions and the walls' motion laws.
     ``loaded``: the (parts, manifest) of :func:`read_checkpoint`, when already read."""
-    from pardem.scene import config_fingerprint, first_difference, physics_sections
     parts, manifest = loaded if loaded is not None else read_checkpoint(path)
     if manifest["scene"].get("fingerprint") != config_fingerprint(scene.cfg):
         saved = manifest["scene"].get("physics")

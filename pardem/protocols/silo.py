@@ -33,10 +33,14 @@ import sys
 
 import numpy as np
 
+from pardem import scaling
 from pardem.config import ConfigError, _check_table, _positive, validate
+from pardem.io.checkpoint import CheckpointError, StopSignal, clear_run_outputs
+from pardem.io.snapshot import SnapshotWriter
 from pardem.measure import SettleMonitor, kinetic_energy, max_over_mean
 from pardem.protocols.stages import (ProtocolRun, SeriesRecorder, Stage, StageProgress, check_restart_dir, ensure_dir,
                                      part_checkpoint)
+from pardem.scene import Scene
 from pardem.walls.walls import MoveUntilForce
 
 SILO = {
@@ -74,7 +78,6 @@ def expand(raw: dict) -> tuple[dict, dict]:
     s = 1.0
     insert_count = silo["count"]
     if "scaling" in raw:     # coarse graining (docs/physics.md §4): lengths x s; count given at R0, x s^-3 once (scaling.apply)
-        from pardem import scaling
         s = scaling.factor(scaling.check_table(raw["scaling"]))
         silo["count"] = max(1, int(round(silo["count"] * s**-3)))
     if sp.get("shape") == "sphere":
@@ -182,8 +185,6 @@ def run_silo(raw: dict, out_dir: str, comm=None, overwrite=False, restart=None) 
     On SIGTERM/SIGUSR1/SIGINT the running stage checkpoints (``OUT/checkpoints``) and every
     rank raises :class:`~pardem.protocols.stages.Interrupted`; ``restart`` (the run
     directory, ``out_dir``) continues from the newest checkpoint, bitwise as if uninterrupted."""
-    from pardem.io.checkpoint import CheckpointError, StopSignal, clear_run_outputs
-    from pardem.scene import Scene
     cfg, silo = expand(raw)
     rank = comm.rank if comm is not None else 0
     ck = None
@@ -311,7 +312,6 @@ def _silo_stages(P: ProtocolRun, cfg: dict, silo: dict, out_dir: str) -> dict:
         if not snap_every:
             return
         if snaps["writer"] is None:
-            from pardem.io.snapshot import SnapshotWriter
             ensure_dir(out_dir)                      # every rank (makedirs with exist_ok)
             path = os.path.join(out_dir, "output.h5")
             resumed = "t_open" in discharged and sim.time > discharged["t_open"] and os.path.exists(path)

@@ -28,10 +28,17 @@ import time
 
 import numpy as np
 
-from pardem.config import ConfigError, _check_table, _positive, validate
+from pardem import scaling
+from pardem.config import ConfigError, _check_table, _positive, to_toml, validate
+from pardem.io.checkpoint import CheckpointError, StopSignal, clear_run_outputs, find_checkpoint, \
+    restore_checkpoint, write_checkpoint
 from pardem.measure import SettleMonitor, coordination_number, kinetic_energy, potential_energy
-from pardem.protocols.stages import (ProtocolRun, SeriesRecorder, Stage, StageProgress, check_restart_dir,
-                                     drop_checkpoints, ensure_dir, part_checkpoint)
+from pardem.protocols.flowability import FLOW_CLASSES, flow_class, flow_index  # noqa: F401 (read here by tests)
+from pardem.protocols.stages import (Interrupted, ProtocolRun, SeriesRecorder, Stage, StageProgress,
+                                     check_restart_dir, drop_checkpoints, ensure_dir, part_checkpoint)
+from pardem.protocols.uniaxial_plots import plot_all
+from pardem.scene import Scene
+from pardem.stability import INERTIAL_LIMIT, STRESS_FLOOR, dt_warning
 from pardem.walls.walls import ConstantVelocity, Fixed
 
 UNIAXIAL = {
@@ -47,22 +54,13 @@ UNIAXIAL = {
 REQUIRED = ("species", "count", "platen_material", "levels_kPa")
 
 
-def _schema():
-    from pardem import config
-    if "levels" not in config._T:
-        config._T["levels"] = (lambda v: isinstance(v, list) and len(v) >= 1 and all(
-            isinstance(x, (int, float)) and not isinstance(x, bool) and x > 0 for x in v),
-            "a non-empty list of positive stresses (kPa)")
-    return {k: v for k, v in UNIAXIAL.items()}
-
-
 def expand(raw: dict) -> tuple[dict, dict]:
     """Validate ``[uniaxial]`` and build the full scene (domain, walls, rainfall) around it.
 
     Returns (resolved scene config, resolved uniaxial table). Refuses a mould
     smaller than five particle diameters and a fill that cannot fit."""
     raw = copy.deepcopy(raw)
-    uni = _check_table(raw.pop("uniaxial"), _schema(), "uniaxial")
+    uni = _check_table(raw.pop("uniaxial"), UNIAXIAL, "uniaxial")
     for key in REQUIRED:
         if key not in uni:
             raise ConfigError(f"uniaxial.{key}: required value missing")
@@ -97,7 +95,6 @@ def expand(raw: dict) -> tuple[dict, dict]:
     s = 1.0
     insert_count = uni["count"]               # [[insert]] gets the reference count: validate() scales it once
     if "scaling" in raw:                      # coarse graining: lengths x s, count x s^-3 (docs/physics.md §4)
-        from pardem import scaling
         s = scaling.factor(scaling.check_table(raw["scaling"]))
         uni["count"] = max(1, int(round(uni["count"] * s**-3)))
     if sp.get("shape") == "paired":
@@ -206,7 +203,6 @@ class UniaxialTest:
     """State of one uniaxial run: the scene, wall indices, measurement context."""
 
     def __init__(self, cfg, uni, comm=None):
-        from pardem.scene import Scene
         self.cfg = cfg
         self.uni = uni
         self.scene = Scene(cfg, comm)
@@ -295,7 +291,6 @@ def _describe(m: dict) -> str:
 
 def _warn_inertial(recorder, stage, rank):
     """Largest inertial number of a stage's rows above STRESS_FLOOR of its peak stress; warns above the limit."""
-    from pardem.check import INERTIAL_LIMIT, STRESS_FLOOR
     rows = [r for r in recorder.stage_rows(stage) if r["sigma_top_kPa"] > STRESS_FLOOR * max(
         [q["sigma_top_kPa"] for q in recorder.stage_rows(stage)] + [0.0])]
     worst = max((r["inertial_number"] for r in rows), default=0.0)
@@ -314,7 +309,6 @@ def run_fill_and_loading(test: UniaxialTest, out_dir: str, recorder: SeriesRecor
     """Fill, settle, confined loading with a saved state at every consolidation level.
 
     ``restart``: a checkpoint of this part (``OUT/checkpoints``) to continue from."""
-    from pardem.io.checkpoint import write_checkpoint
     sim, uni = test.sim, test.uni
     P = ProtocolRun("uniaxial fill", test.scene, out_dir, test.measure, recorder, progress, stop, ctx=test,
                     describe=_describe, params=uni, output=test.cfg["output"], hint=_hint(out_dir))
@@ -325,7 +319,6 @@ def run_fill_and_loading(test: UniaxialTest, out_dir: str, recorder: SeriesRecor
         s = test.cfg["simulation"]
         dt, frac = sim.set_time_step(dt=s.get("dt"), fraction=s.get("dt_fraction"))
         sim.setup()
-        from pardem.check import dt_warning
         if dt_warning(dt, frac) and sim.domain.rank == 0:
             print(f"pardem: warning: {dt_warning(dt, frac)}", file=sys.stderr)
     test.vars = P.state
@@ -400,7 +393,6 @@ def run_level(cfg, uni, comm, out_dir: str, level: dict, progress: StageProgress
     """Unloading, demoulding, relaxation and unconfined compression of one level, from its saved state.
 
     ``restart``: a checkpoint of this level's part (``OUT/level_K/checkpoints``) to continue from."""
-    from pardem.io.checkpoint import restore_checkpoint
     test = UniaxialTest(cfg, uni, comm)
     sim = test.sim
     k = level["level"]
@@ -523,22 +515,6 @@ def _level_result_unstable(k, level, results, recorder, out_dir, sim) -> dict:
     return result
 
 
-# Jenike's classification of a flow function by its flow index ff_c = σ1/σ_u: upper bound of each
-# class (docs/physics.md §6.1); the lines ff_c = 1, 2, 4, 10 of the flow-function chart separate them.
-FLOW_CLASSES = ((1.0, "not flowing"), (2.0, "very cohesive"), (4.0, "cohesive"), (10.0, "easy-flowing"),
-                (math.inf, "free-flowing"))
-
-
-def flow_index(sigma1_kpa: float, sigma_u_kpa: float) -> float:
-    """Jenike's flow index ff_c = σ1/σ_u (-); infinite for a sample without strength."""
-    return sigma1_kpa / sigma_u_kpa if sigma_u_kpa > 0 else math.inf
-
-
-def flow_class(ffc: float) -> str:
-    """Jenike's flowability class of a flow index (:data:`FLOW_CLASSES`)."""
-    return next(name for bound, name in FLOW_CLASSES if ffc < bound or bound == math.inf)
-
-
 def _is_uniaxial_run(run_dir: str) -> bool:
     """True when ``run_dir`` was written by a uniaxial preset (its fill or its resolved config)."""
     if os.path.exists(os.path.join(run_dir, "fill.json")):
@@ -592,7 +568,6 @@ def collect(out_dirs, plot=True, measured=None) -> dict:
         for r in ff:
             fh.write(",".join(f"{v:.6g}" if isinstance(v, float) else str(v) for v in r.values()) + "\n")
     if plot:
-        from pardem.protocols.uniaxial_plots import plot_all
         plot_all(base, out_dirs, levels, measured)
     return out
 
@@ -606,7 +581,6 @@ def run_uniaxial(raw: dict, out_dir: str, comm=None, level=None, fill_only=False
     ``out_dir``) continues what is unfinished: a finished fill (``fill.json``) or
     level (``level_K/result.json``) is kept, an interrupted one continues from its
     checkpoint (``checkpoints/`` and ``level_K/checkpoints/``), the rest runs."""
-    from pardem.io.checkpoint import CheckpointError, StopSignal, clear_run_outputs, find_checkpoint
     cfg, uni = expand(raw)
     rank = comm.rank if comm is not None else 0
     size = comm.size if comm is not None else 1
@@ -629,7 +603,6 @@ def run_uniaxial(raw: dict, out_dir: str, comm=None, level=None, fill_only=False
         if restart is None and level is None:     # a fresh run: nothing of an earlier run may remain
             clear_run_outputs(out_dir)
         ensure_dir(out_dir)
-        from pardem.config import to_toml
         with open(os.path.join(out_dir, "config.resolved.toml"), "w") as fh:
             fh.write(to_toml(cfg) + "\n[uniaxial]\n" + "\n".join(
                 f"{k} = {json.dumps(v)}" for k, v in uni.items()) + "\n")
@@ -717,7 +690,6 @@ def _run_levels(cfg, uni, comm, out_dir, todo, progress, stop, restart, parallel
     """Run the levels ``todo`` (saved states) by :func:`level_schedule`; a group interrupted by a
     signal stops after its checkpoint, the others finish their levels, then every rank raises
     :class:`Interrupted` (the next ``--restart`` keeps finished levels and continues the rest)."""
-    from pardem.protocols.stages import Interrupted
     rank = comm.rank if comm is not None else 0
     size = comm.size if comm is not None else 1
     for phase in level_schedule(len(todo), size, parallel):

@@ -6,6 +6,8 @@ import os
 
 import numpy as np
 
+from pardem.protocols.flowability import FLOW_CLASSES
+
 
 def _read_csv(path):
     if not os.path.exists(path):
@@ -29,9 +31,8 @@ def _legend(ax):
 
 def draw_flow_classes(ax):
     """Jenike's lines ff_c = σ1/σ_u = 1, 2, 4, 10 over a flow-function chart, each class named
-    between its lines (pardem.protocols.uniaxial.FLOW_CLASSES); keeps the axes' limits. A label
+    between its lines (pardem.protocols.flowability.FLOW_CLASSES); keeps the axes' limits. A label
     that would sit closer than a tenth of the width to the previous one is left out."""
-    from pardem.protocols.uniaxial import FLOW_CLASSES
     x1, y1 = ax.get_xlim()[1], 1.2 * ax.get_ylim()[1]        # headroom for the labels
     lo, last_line, last_name = 0.0, -np.inf, -np.inf
     for bound, name in FLOW_CLASSES:
