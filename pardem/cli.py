@@ -164,7 +164,9 @@ def _cmd_run(args):
     from pardem import config
     from pardem.comm import get_comm
     from pardem.engine import SceneError
-    from pardem.scene import run_scene
+    from pardem.energy import EXIT_STATUS as AUDIT_EXIT_STATUS
+    from pardem.energy import EnergyAuditError
+    from pardem.scene import audit_stop_message, run_scene
 
     from pardem.protocols.stages import Interrupted
 
@@ -194,6 +196,11 @@ def _cmd_run(args):
                             overwrite=args.overwrite, restart=args.restart)
     except Interrupted:                        # a protocol checkpointed on SIGTERM/SIGUSR1/SIGINT (message printed)
         return 75
+    except EnergyAuditError as exc:            # raised on every rank together (an exact, shared balance)
+        if comm.rank == 0:
+            import sys
+            print(f"pardem: error: {audit_stop_message(exc, args.out)}", file=sys.stderr, flush=True)
+        return AUDIT_EXIT_STATUS
     except (ValueError, SceneError) as exc:   # ConfigError, InsertionError, SceneError: one line, no traceback
         # raised on every rank alike (validation is deterministic), so all ranks return together
         return _user_error(exc, comm)
@@ -202,8 +209,9 @@ def _cmd_run(args):
     if comm.rank == 0:
         print(f"pardem: {summary['status']}: {summary['steps']} steps, t = {summary['simulated_time_s']:.6g} s, "
               f"wall {summary['wall_time_s']:.1f} s, {summary['rebuilds']} rebuilds; results in {args.out}")
-    # 75 (EX_TEMPFAIL): checkpointed on a signal, not finished -- job scripts requeue on it
-    return {"completed": 0, "interrupted": 75}.get(summary["status"], 1)
+    # 75 (EX_TEMPFAIL): checkpointed on a signal, not finished -- job scripts requeue on it;
+    # 65 (EX_DATAERR): the energy audit stopped the run (the time step does not resolve the contacts)
+    return {"completed": 0, "interrupted": 75, "energy_audit": AUDIT_EXIT_STATUS}.get(summary["status"], 1)
 
 
 def _args_curve(p):

@@ -31,8 +31,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from pardem.contact.forces import (N_STATS, STAT_CONTACTS, STAT_MAX_OVERLAP_RATIO, start_body_forces,
-                                   build_wall_list, empty_history, mesh_wall_forces_listed, pair_forces, pair_law,
-                                   wall_forces_listed, wall_law)
+                                   build_wall_list, empty_history, pair_forces, pair_law, wall_forces_listed,
+                                   wall_law)
 from pardem.contact.laws import law_of_row
 from pardem.contact.laws.base import N_PARAMS
 from pardem.decomposition.serial import SerialDomain
@@ -41,7 +41,6 @@ from pardem.integrate.verlet import angular_velocity, kick, kick_drift, place_el
 from pardem.neighbor.verlet import VerletList, max_displacement_sq, remap_history
 from pardem.particles.shapes import ClumpTemplate
 from pardem.walls.geometry import WALL_GEOM_SIZE
-from pardem.walls.mesh import mesh_candidates
 from pardem.walls.walls import Wall
 
 MAX_MEMBERS = 16
@@ -105,7 +104,8 @@ class Simulation:
     """
 
     def __init__(self, box_lo, box_hi, periodic=(False, False, False), gravity=(0.0, 0.0, -9.81),
-                 skin=None, max_overlap_fraction=0.5, seed=0, energy_blowup_factor=1e6, domain=None):
+                 skin=None, max_overlap_fraction=0.5, seed=0, energy_blowup_factor=1e6, domain=None,
+                 energy_audit=None):
         self.box_lo = np.asarray(box_lo, dtype=float)
         self.box_hi = np.asarray(box_hi, dtype=float)
         if np.any(self.box_hi <= self.box_lo):
@@ -164,6 +164,11 @@ class Simulation:
         self._lb = np.zeros(3)
         self._ref_pos = None
         self._check = np.zeros(2)
+        # energy audit (pardem.energy.EnergyAudit, or None: off): the per-body dissipation
+        # accumulator the force loops add to, and a counter of scene changes between intervals
+        self.energy_audit = energy_audit
+        self._energy_acc = None
+        self.scene_version = 0
 
     # ------------------------------------------------------------------ scene
     def add_material(self, name, density, youngs_modulus=math.nan, poisson_ratio=0.25) -> int:
@@ -440,8 +445,6 @@ class Simulation:
         return set().union(*self.domain.allgather(mats))
 
     extra_materials: tuple = ()
-    _mesh_slot0: dict = {}      # mesh wall index -> its first wall-history slot (_prepare_tables)
-    _mesh_lists: dict = {}      # mesh wall index -> its sphere–triangle candidates (_build_mesh_list)
 
     def _prepare_tables(self):
         if self._ready:
@@ -466,15 +469,8 @@ class Simulation:
         self.uses_wall_history = self._needs_history(self._used_rows(False))
         m = self.n_elem_owned
         cols = 4 if self.uses_wall_history else 0
-        # wall-history slots: wall k's is slot k; a mesh wall's patches follow all walls' slots
-        n_slots = w
-        self._mesh_slot0 = {}
-        for k, wl in enumerate(self.walls):
-            if wl.kind == "mesh":
-                self._mesh_slot0[k] = n_slots
-                n_slots += wl.n_history_slots
-        if self.wall_history is None or self.wall_history.shape[1:] != (n_slots, cols):
-            self.wall_history = np.zeros((m, n_slots, cols))
+        if self.wall_history is None or self.wall_history.shape[1:] != (w, cols):
+            self.wall_history = np.zeros((m, w, cols))
         if self.pair_history is None:
             self.pair_history = empty_history(0, self.uses_pair_history)
         r_max = self.max_element_radius()
@@ -509,6 +505,8 @@ class Simulation:
     # ------------------------------------------------------------ pipeline
     def _rebuild(self):
         """Wrap, migrate, rebalance, rebuild ghosts and the pair list, remap history (ARCHITECTURE.md, "One time step", step 2)."""
+        if self.energy_audit is not None:
+            self.energy_audit.flush(self)       # before the rows change (migration, ghosts)
         self._drop_ghosts()
         if self.periodic.any():
             self.body_pos[: self.n_bodies] = self.wrapped(self.body_pos[: self.n_bodies])
@@ -600,35 +598,6 @@ class Simulation:
             self._wall_list_wall = np.zeros(cap, np.int64)
         self._wall_list_n = n
         self._wall_list_shift = self.wall_shift.copy()
-        self._mesh_lists = {k: self._build_mesh_list(k, slot0) for k, slot0 in self._mesh_slot0.items()}
-
-    def _build_mesh_list(self, k: int, slot0: int):
-        """Sphere–triangle candidates of mesh wall ``k`` (same margin as the analytic walls' list);
-        the patch history of the spheres left out is zeroed (they are apart)."""
-        m = self.n_elem_owned
-        mesh = self.walls[k].mesh
-        margin = 2.0 * self.skin
-        if mesh.cell_start is None:
-            mesh.bin(self.max_element_radius() + margin)
-        old = getattr(self, "_mesh_lists", {}).get(k)
-        cap_e, cap_t = (old[0].shape[0], old[2].shape[0]) if old is not None else (64, 256)
-        while True:
-            cand_elem = np.zeros(cap_e, np.int64)
-            cand_start = np.zeros(cap_e + 1, np.int64)
-            cand_tris = np.zeros(cap_t, np.int64)
-            n, n_tri = mesh_candidates(m, self.elem_pos, self.elem_radius, self.wall_shift[k, 0],
-                                       self.wall_shift[k, 1], self.wall_shift[k, 2], margin, mesh.vertices,
-                                       mesh.triangles, mesh.grid_lo, mesh.cell_size, mesh.grid_dims,
-                                       mesh.cell_start, mesh.cell_tris, cand_elem, cand_start, cand_tris)
-            if n <= cap_e and n_tri <= cap_t:
-                break
-            cap_e = max(cap_e, int(1.5 * n) + 64)
-            cap_t = max(cap_t, int(1.5 * n_tri) + 256)
-        if self.wall_history.shape[2] > 0:
-            apart = np.ones(m, np.bool_)
-            apart[cand_elem[:n]] = False
-            self.wall_history[apart, slot0:slot0 + mesh.n_patches] = 0.0
-        return cand_elem, cand_start, cand_tris, n
 
     def _compute_forces(self, wall_totals: bool = True):
         """Forces and torques on bodies; with ``wall_totals`` also the exact (rank-independent)
@@ -637,7 +606,8 @@ class Simulation:
         start_body_forces(self.body_force, self.body_torque, self.body_mass, self.gravity[0], self.gravity[1],
                           self.gravity[2], nb)
         self._stats[:] = 0.0
-        self._pair_kernel(self.pair_history, self.body_force, self.body_torque, self._stats)
+        energy = self.energy_audit.accumulator(self) if self.energy_audit is not None else None
+        self._pair_kernel(self.pair_history, self.body_force, self.body_torque, self._stats, energy)
         if len(self.walls):
             self.wall_partial_count[:] = 0
             self.wall_contacts[:] = 0
@@ -647,20 +617,7 @@ class Simulation:
                         self.wall_type, self.wall_geom, self.wall_shift, self.wall_vel, self.wall_active,
                         self.wall_material, self.mat_row, self.params, self.wall_history, self.dt,
                         self.body_force, self.body_torque, self.wall_partials, self.wall_partial_count,
-                        self.wall_contacts, self._stats, wall_totals)
-            for k, (cand_elem, cand_start, cand_tris, n) in self._mesh_lists.items():
-                if not self.wall_active[k]:
-                    continue
-                mesh = self.walls[k].mesh
-                mesh_wall_forces_listed(self._wall_law, k, self._mesh_slot0[k], cand_elem, cand_start, cand_tris, n,
-                                        mesh.vertices, mesh.triangles, mesh.tri_patch, mesh.vertex_patch_start,
-                                        mesh.vertex_patches, mesh.n_patches, self.elem_pos, self.elem_radius,
-                                        self.elem_body, self.elem_material, self.body_pos, self.body_vel,
-                                        self.body_omega, self.body_mass, self.body_inertia_scalar, self.wall_shift,
-                                        self.wall_vel, self.wall_material, self.mat_row, self.params,
-                                        self.wall_history, self.dt, self.body_force, self.body_torque,
-                                        self.wall_partials, self.wall_partial_count, self.wall_contacts,
-                                        self._stats, wall_totals)
+                        self.wall_contacts, self._stats, wall_totals, energy)
             if wall_totals:
                 self.wall_force[:] = self.domain.exact_sums(self.wall_partials,
                                                             self.wall_partial_count).reshape(-1, 3)
@@ -713,6 +670,7 @@ class Simulation:
                              self.body_omega, self.n_bodies)
             self._update_ghosts_or_rebuild()
             saved = [_nonzero_rows(h) for h in (self.pair_history, self.wall_history)]
+            self.scene_version += 1           # the energy audit starts its next interval afresh
             self._compute_forces()
             for h, rows in zip((self.pair_history, self.wall_history), saved):
                 _restore_rows(h, rows)
@@ -743,6 +701,8 @@ class Simulation:
             self.step_count += 1
         angular_velocity(self.body_quat, self.body_angmom, self.body_inertia, self.body_isotropic,
                          self.body_omega, self.n_bodies)
+        if self.energy_audit is not None:
+            self.energy_audit.flush(self)
         self.wall_time_s += time.perf_counter() - t0
         self._step_started = None
 
@@ -763,9 +723,13 @@ class Simulation:
         done = 0
         while done < target:
             chunk = min(callback_interval, target - done)
+            if self.energy_audit is not None:
+                self.energy_audit.open(self)
             self.step(chunk)
             done += chunk
             self.check_energy()
+            if self.energy_audit is not None:
+                self.energy_audit.close(self)       # raises EnergyAuditError on a failed balance
             if callback is not None:
                 if callback(self) is False:
                     break
@@ -786,6 +750,7 @@ class Simulation:
 
     def set_periodic(self, axis: int, periodic: bool):
         """Switch periodicity of an axis on or off during a run (forces a rebuild)."""
+        self.scene_version += 1
         self.periodic[axis] = bool(periodic)
         self._needs_rebuild = True
 
@@ -867,6 +832,7 @@ class Simulation:
             "wall_active": self.wall_active.tolist(), "wall_motion_done": [bool(w.motion.done) for w in self.walls],
             "stats": self._stats.tolist(), "ke_ref": getattr(self, "_ke_ref", None),
             "rng": self.rng.bit_generator.state, "wall_time_s": self.wall_time_s,
+            "energy_audit": self.energy_audit.state() if self.energy_audit is not None else None,
         }
         return arrays, scalars
 
@@ -890,6 +856,10 @@ class Simulation:
         self.wall_time_s = float(scalars.get("wall_time_s", 0.0))
         if scalars.get("ke_ref") is not None:
             self._ke_ref = float(scalars["ke_ref"])
+        self.scene_version += 1
+        self._energy_acc = None
+        if self.energy_audit is not None:
+            self.energy_audit.restore(scalars.get("energy_audit"))
         # replace the body store by the checkpoint's rows, in global-id order
         order = np.argsort(cat["body_gid"], kind="stable")
         eorder = element_order(cat["body_n_elem"], order)
@@ -961,7 +931,7 @@ class Simulation:
         apart pair has overlap and normal force both zeroed by the pair loop."""
         return (self.pair_overlap > 0) | (self.pair_fn != 0.0)
 
-    def _pair_kernel(self, history, force, torque, stats):
+    def _pair_kernel(self, history, force, torque, stats, energy=None):
         """:func:`pair_forces` over the current pair list into the given history, force, torque and
         statistics arrays (per-pair overlaps and normal forces always land in ``pair_overlap`` and
         ``pair_fn``)."""
@@ -970,4 +940,4 @@ class Simulation:
                     self.elem_pos, self.elem_radius, self.elem_body, self.elem_material,
                     self.body_pos, self.body_vel, self.body_omega, self.body_mass, self.body_inertia_scalar,
                     self.mat_row, self.params, history, self.dt, force, torque, self.pair_overlap,
-                    self.pair_fn, stats, self._pp_spheres)
+                    self.pair_fn, stats, self._pp_spheres, energy)

@@ -59,6 +59,7 @@ def run_case(out: Path, sets: list[str], preset: Path = TINY, args: tuple = (), 
     if rec_path.exists():
         rec = json.loads(rec_path.read_text())
         rec.update(curve_stats(out))          # read from the series again: cheap, follows this file's definitions
+        rec.update(audit_stats(out))
         return rec
     if out.exists():
         shutil.rmtree(out)
@@ -96,12 +97,29 @@ def run_case(out: Path, sets: list[str], preset: Path = TINY, args: tuple = (), 
         "porosity_after_unloading": result.get("porosity_after_unloading"),
         "max_inertial_number_unconfined": result.get("max_inertial_number_unconfined"),
     }
-    if p.returncode not in (0, 1):
+    if p.returncode == 65:                     # the energy audit stopped the run (pardem.energy)
+        rec["status"] = "audit"
+        rec["message"] = next((ln for ln in reversed(p.stderr.splitlines()) if "energy audit" in ln), "")
+    elif p.returncode not in (0, 1):
         rec["status"] = "failed"
         rec["message"] = (p.stderr.strip().splitlines() or ["(no output)"])[-1]
     rec.update(curve_stats(out))
+    rec.update(audit_stats(out))
     rec_path.write_text(json.dumps(rec, indent=1))
     return rec
+
+
+def audit_stats(d: Path) -> dict:
+    """The energy audit's largest residual / turnover of an interval, per stage, from the series CSVs
+    (column ``energy_stage_max_ratio``, the running maximum within each stage)."""
+    per = {}
+    for path in sorted(Path(d).glob("*.csv")) + sorted(Path(d).glob("level_*/*.csv")):
+        with open(path) as fh:
+            for r in csv.DictReader(fh):
+                v = r.get("energy_stage_max_ratio")
+                if v not in (None, ""):
+                    per[r["stage"]] = max(per.get(r["stage"], float("-inf")), float(v))
+    return {"audit_max_ratio": max(per.values()) if per else float("nan"), "audit_stage_max_ratio": per}
 
 
 # ------------------------------------------------------------------ curves

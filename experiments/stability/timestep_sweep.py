@@ -25,7 +25,7 @@ import common  # noqa: E402
 
 KEYS = ["fraction", "seed", "status", "wall_time_s", "steps", "dt_s", "fill_porosity", "porosity_at_sigma1",
         "strain_at_sigma1", "sigma_u_kPa", "strain_at_peak", "porosity_error", "sigma_u_error",
-        "unconfined_curve_error", "max_inertial_number_confined", "unstable_stage", "message"]
+        "unconfined_curve_error", "max_inertial_number_confined", "audit_max_ratio", "unstable_stage", "message"]
 
 
 def main(argv=None):
@@ -47,7 +47,8 @@ def main(argv=None):
         r = common.run_case(out / name, sets, Path(args.preset))
         r.update(fraction=f, seed=seed, dir=str(out / name))
         print(f"dt = {f:<5g} T_c{'' if seed is None else f' (seed {seed})'}: {r['status']:9s} "
-              f"wall {r['wall_time_s']:6.1f} s  sigma_u {r['sigma_u_kPa'] or float('nan'):.3f} kPa"
+              f"wall {r['wall_time_s']:6.1f} s  sigma_u {r['sigma_u_kPa'] or float('nan'):.3f} kPa  "
+              f"audit max {r.get('audit_max_ratio', float('nan')):.3g}"
               + (f"  [{r['message']}]" if r["message"] else ""), flush=True)
         return r
 
@@ -55,10 +56,10 @@ def main(argv=None):
     if args.reference not in fractions:
         fractions.append(args.reference)
     rows = [case(f) for f in sorted(fractions)]
-    if all(r["status"] != "unstable" for r in rows):
+    if all(r["status"] not in ("unstable", "audit") for r in rows):
         for f in (float(x) for x in args.beyond.split(",") if x):
             rows.append(case(f))
-            if rows[-1]["status"] == "unstable":
+            if rows[-1]["status"] in ("unstable", "audit"):
                 break
     ref = next(r for r in rows if r["fraction"] == args.reference)
     rep = case(args.reference, args.replicate_seed)

@@ -22,11 +22,11 @@ import math
 import numpy as np
 from numba import njit
 
-from pardem.contact.laws import (contact_beyond, contact_mu, contact_mu_roll, contact_normal, contact_reaches,
-                                 contact_row_index, contact_tangential_damping, selector)
+from pardem.contact.laws import (contact_beyond, contact_mu, contact_mu_roll, contact_normal,
+                                 contact_normal_dissipation, contact_reaches, contact_row_index,
+                                 contact_stored_energy, contact_tangential_damping, selector)
 from pardem.exact_sum import expansion_add
 from pardem.walls.geometry import wall_candidate, wall_overlap
-from pardem.walls.mesh import MAX_PATCHES, mesh_patch_contacts, patch_scratch
 
 HIST_FT = 0
 HIST_STATE = 3
@@ -38,13 +38,23 @@ STAT_CONTACTS = 1
 STAT_ELASTIC_ENERGY = 2
 N_STATS = 3
 
+# columns of the per-body energy accumulator of the audit (J, summed over the steps since the
+# audit last read it; a contact counts on the body of its first element, on the rank owning it)
+E_DAMPING = 0        # normal and tangential dashpots
+E_SLIDING = 1        # friction sliding
+E_ROLLING = 2        # rolling resistance
+E_PLASTIC = 3        # the law's state change (EEPA plasticity)
+E_WALL_WORK = 4      # work done by moving walls on the body
+E_TURNOVER = 5       # |work| of the contact forces on the relative motion (the energy turned over)
+N_ENERGY = 6
+
 
 @njit(cache=True, inline="always")
 def tangential_spring(sx, sy, sz, nx, ny, nz, vtx, vty, vtz, k_t, dt, limit):
     """Incremental tangential spring (docs/physics.md §2.3): the stored spring force (N) rotated into the current
     tangent plane (magnitude kept), advanced by −k_t v_t Δt, scaled back to ``limit`` when sliding.
 
-    Returns ``(sx, sy, sz, sliding)``."""
+    Returns ``(sx, sy, sz, sliding, trial)``: ``trial`` the magnitude (N) before the sliding limit."""
     old2 = sx * sx + sy * sy + sz * sz
     if old2 > 0.0:
         sn = sx * nx + sy * ny + sz * nz
@@ -63,8 +73,8 @@ def tangential_spring(sx, sy, sz, nx, ny, nz, vtx, vty, vtz, k_t, dt, limit):
     mag = math.sqrt(sx * sx + sy * sy + sz * sz)
     if mag > limit:
         scale = limit / mag if mag > 0.0 else 0.0
-        return sx * scale, sy * scale, sz * scale, True
-    return sx, sy, sz, False
+        return sx * scale, sy * scale, sz * scale, True, mag
+    return sx, sy, sz, False, mag
 
 
 @njit(cache=True, inline="always")
@@ -92,7 +102,7 @@ def rolling_torques(mu_r, fn_abs, r_i, r_j, inertia_i, inertia_j, wrx, wry, wrz,
 
 @njit(cache=True, inline="always")
 def contact_force(law, params, r, delta, nx, ny, nz, vrx, vry, vrz, m_eff, r_eff, sx, sy, sz, state,
-                  use_history, dt):
+                  use_history, dt, audit=False):
     """Force on body i of one touching contact: the law's normal force along −n, plus the tangential
     spring (when the contact has history and friction).
 
@@ -100,32 +110,51 @@ def contact_force(law, params, r, delta, nx, ny, nz, vrx, vry, vrz, m_eff, r_eff
     ``n``: unit normal from i to j; ``vr``: velocity of i's contact point relative to j's (m/s);
     ``m_eff``, ``r_eff``: m* (kg), R* (m); ``sx, sy, sz, state``: the contact's stored history
     (tangential spring force on i, N; the law's state). Returns ``(fx, fy, fz, fn, sx, sy, sz,
-    state)``: the force (N; fn the signed normal force) and the updated history. The history goes
-    in and out as scalars: an array handed to this inlined code costs a reference-count call per
-    contact."""
+    state, e_damp, e_slide, e_plastic, e_turn)``: the force (N; fn the signed normal force), the
+    updated history and, with ``audit`` (else zeros), the energy (J) this step dissipated by the
+    normal and tangential dashpots, by sliding (the limit times the slip, the spring's trial
+    stretch beyond the limit: limit (|f_t,trial| − limit) / k_t) and by the law's state change, and the energy it turned over,
+    |f_n v_n| Δt + |f_t · v_t| Δt (docs/physics.md §7); the forces do not depend on ``audit``. The history goes in and out as scalars: an array handed
+    to this inlined code costs a reference-count call per contact."""
     vn = vrx * nx + vry * ny + vrz * nz      # d(delta)/dt > 0 approaching
     sqrt_m = math.sqrt(m_eff)               # shared by the normal and tangential dashpots
     fn, base, k_t, state_new, _branch = contact_normal(law, params, r, delta, vn, m_eff, sqrt_m, r_eff, state)
     fx = -fn * nx
     fy = -fn * ny
     fz = -fn * nz
+    e_damp = 0.0
+    e_slide = 0.0
+    e_plastic = 0.0
+    e_turn = 0.0
+    if audit:
+        e_damp, e_plastic = contact_normal_dissipation(law, params, r, delta, vn * dt, vn, m_eff, sqrt_m, r_eff,
+                                                       state, state_new)
+        e_turn = abs(fn * vn) * dt
     if use_history:
         mu = contact_mu(law, params, r)
         if mu > 0.0:
             vtx = vrx - vn * nx
             vty = vry - vn * ny
             vtz = vrz - vn * nz
-            sx, sy, sz, sliding = tangential_spring(sx, sy, sz, nx, ny, nz, vtx, vty, vtz, k_t, dt, mu * base)
+            limit = mu * base
+            sx, sy, sz, sliding, trial = tangential_spring(sx, sy, sz, nx, ny, nz, vtx, vty, vtz, k_t, dt, limit)
             if sliding:
                 fx += sx
                 fy += sy
                 fz += sz
+                if audit:
+                    e_turn += abs(sx * vtx + sy * vty + sz * vtz) * dt
+                    if k_t > 0.0:       # the friction force times the slip the spring did not take up
+                        e_slide = limit * (trial - limit) / k_t
             else:
                 beta_t = contact_tangential_damping(law, params, r, k_t, m_eff, sqrt_m)
                 fx += sx - beta_t * vtx
                 fy += sy - beta_t * vty
                 fz += sz - beta_t * vtz
-    return fx, fy, fz, fn, sx, sy, sz, state_new
+                if audit:
+                    e_damp += beta_t * (vtx * vtx + vty * vty + vtz * vtz) * dt
+                    e_turn += abs(sx * vtx + sy * vty + sz * vtz) * dt
+    return fx, fy, fz, fn, sx, sy, sz, state_new, e_damp, e_slide, e_plastic, e_turn
 
 
 @njit(cache=True)
@@ -133,7 +162,7 @@ def pair_forces(law, pair_i, pair_j, pair_shift, n_pairs, box_len, n_owned_elem,
                 elem_pos, elem_radius, elem_body, elem_material,
                 body_pos, body_vel, body_omega, body_mass, body_inertia,
                 mat_row, params, history, dt,
-                force, torque, pair_overlap, pair_fn, stats, spheres=False):
+                force, torque, pair_overlap, pair_fn, stats, spheres=False, energy=None):
     """Accumulate particle–particle contact forces and torques on bodies.
 
     ``law``: the law selector (:func:`pair_law`): one row's consts, or the laws of ``params``
@@ -145,6 +174,8 @@ def pair_forces(law, pair_i, pair_j, pair_shift, n_pairs, box_len, n_owned_elem,
     whose first element is owned, so that pairs seen by two ranks count once). Forces land on ghost rows too;
     the caller ignores them ("newton off"). ``spheres`` says that every element, ghosts included,
     is a single-sphere body at its centre with element row == body row (same results, fewer reads).
+    ``energy`` (rows, N_ENERGY) or None: the energy audit's per-body accumulator, to which each
+    contact whose first element is owned adds what it dissipated this step (same forces either way).
     """
     use_history = history.shape[1] > 0
     n_cols = history.shape[1]
@@ -223,8 +254,9 @@ def pair_forces(law, pair_i, pair_j, pair_shift, n_pairs, box_len, n_owned_elem,
         sy = hist[h + 1] if use_history else 0.0
         sz = hist[h + 2] if use_history else 0.0
         state = hist[h + HIST_STATE] if use_history else 0.0
-        fx, fy, fz, fn, sx, sy, sz, state = contact_force(law, params, r, delta, nx, ny, nz, vrx, vry, vrz, m_eff,
-                                                          r_eff, sx, sy, sz, state, use_history, dt)
+        fx, fy, fz, fn, sx, sy, sz, state, e_damp, e_slide, e_plastic, e_turn = contact_force(
+            law, params, r, delta, nx, ny, nz, vrx, vry, vrz, m_eff, r_eff, sx, sy, sz, state, use_history, dt,
+            energy is not None)
         if use_history:
             hist[h] = sx
             hist[h + 1] = sy
@@ -241,6 +273,15 @@ def pair_forces(law, pair_i, pair_j, pair_shift, n_pairs, box_len, n_owned_elem,
             rix, riy, riz, rjx, rjy, rjz = rolling_torques(mu_r, abs(fn), r_i, r_j, body_inertia[bi],
                                                            body_inertia[bj], wix - wjx, wiy - wjy, wiz - wjz,
                                                            inv_dt)
+        if energy is not None:
+            if i < n_owned_elem:
+                energy[bi, E_DAMPING] += e_damp
+                energy[bi, E_SLIDING] += e_slide
+                energy[bi, E_PLASTIC] += e_plastic
+                energy[bi, E_TURNOVER] += e_turn
+                if mu_r > 0.0:      # minus the power of the rolling torques on both bodies
+                    energy[bi, E_ROLLING] -= (rix * wix + riy * wiy + riz * wiz + rjx * wjx + rjy * wjy
+                                              + rjz * wjz) * dt
         force[bi, 0] += fx
         force[bi, 1] += fy
         force[bi, 2] += fz
@@ -309,80 +350,23 @@ def build_wall_list(n_owned_elem, elem_pos, elem_radius, wall_type, wall_geom, w
 
 
 @njit(cache=True)
-def wall_contact(law, i, w, h, delta, nx, ny, nz, elem_pos, elem_radius, elem_body, elem_material,
-                 body_pos, body_vel, body_omega, body_mass, body_inertia, wall_vel, wall_material,
-                 mat_row, params, hist, use_history, dt, inv_dt, force, torque, wall_partials, wall_count,
-                 wall_contacts, totals):
-    """One touching particle–wall contact of element ``i`` with wall ``w`` (overlap ``delta``, m;
-    unit normal n, sphere → wall), its history at ``hist[h:h + HISTORY_COLUMNS]``: the force and
-    torque on the element's body, the force on the wall (exact expansion) and the contact count.
-    Shared by the analytic and the mesh wall loops. Returns δ/R."""
-    r_i = elem_radius[i]
-    xi = elem_pos[i, 0]
-    yi = elem_pos[i, 1]
-    zi = elem_pos[i, 2]
-    b = elem_body[i]
-    ci = r_i - 0.5 * delta
-    ax = xi - body_pos[b, 0] + ci * nx
-    ay = yi - body_pos[b, 1] + ci * ny
-    az = zi - body_pos[b, 2] + ci * nz
-    wx = body_omega[b, 0]
-    wy = body_omega[b, 1]
-    wz = body_omega[b, 2]
-    vrx = body_vel[b, 0] + wy * az - wz * ay - wall_vel[w, 0]
-    vry = body_vel[b, 1] + wz * ax - wx * az - wall_vel[w, 1]
-    vrz = body_vel[b, 2] + wx * ay - wy * ax - wall_vel[w, 2]
-    r = contact_row_index(law, mat_row, elem_material[i], wall_material[w])
-    sx = hist[h] if use_history else 0.0
-    sy = hist[h + 1] if use_history else 0.0
-    sz = hist[h + 2] if use_history else 0.0
-    state = hist[h + HIST_STATE] if use_history else 0.0
-    fx, fy, fz, fn, sx, sy, sz, state = contact_force(law, params, r, delta, nx, ny, nz, vrx, vry, vrz,
-                                                      body_mass[b], r_i, sx, sy, sz, state, use_history, dt)
-    if use_history:
-        hist[h] = sx
-        hist[h + 1] = sy
-        hist[h + 2] = sz
-        hist[h + HIST_STATE] = state
-    rix = 0.0
-    riy = 0.0
-    riz = 0.0
-    mu_r = contact_mu_roll(law, params, r)
-    if mu_r > 0.0:
-        rix, riy, riz, _tjx, _tjy, _tjz = rolling_torques(mu_r, abs(fn), r_i, 0.0, body_inertia[b], 0.0,
-                                                          wx, wy, wz, inv_dt)
-    force[b, 0] += fx
-    force[b, 1] += fy
-    force[b, 2] += fz
-    torque[b, 0] += ay * fz - az * fy + rix
-    torque[b, 1] += az * fx - ax * fz + riy
-    torque[b, 2] += ax * fy - ay * fx + riz
-    if totals:
-        wall_count[3 * w] = expansion_add(wall_partials[3 * w], wall_count[3 * w], -fx)
-        wall_count[3 * w + 1] = expansion_add(wall_partials[3 * w + 1], wall_count[3 * w + 1], -fy)
-        wall_count[3 * w + 2] = expansion_add(wall_partials[3 * w + 2], wall_count[3 * w + 2], -fz)
-    wall_contacts[w] += 1
-    return delta / r_i
-
-
-@njit(cache=True)
 def wall_forces_listed(law, list_elem, list_wall, n_list, elem_pos, elem_radius, elem_body, elem_material,
                        body_pos, body_vel, body_omega, body_mass, body_inertia,
                        wall_type, wall_geom, wall_shift, wall_vel, wall_active, wall_material,
                        mat_row, params, wall_history, dt,
-                       force, torque, wall_partials, wall_count, wall_contacts, stats, totals=True):
+                       force, torque, wall_partials, wall_count, wall_contacts, stats, totals=True, energy=None):
     """Accumulate the particle–wall contact forces of the first ``n_list`` (element, wall)
     candidates of :func:`build_wall_list` (R* = R_i, m* = m_i, no rolling torque on the wall).
 
     ``law``: the law selector (:func:`wall_law`). ``wall_history`` has shape (n_owned_elem,
-    n_slots, HISTORY_COLUMNS) or zero columns when no wall contact needs history; analytic wall w
-    uses slot w (mesh walls' patch slots follow the walls, :func:`mesh_wall_forces_listed`). The
-    force the particles exert on wall w, component c, is accumulated exactly into the expansion
+    n_walls, HISTORY_COLUMNS) or zero columns when no wall contact needs history. The force the
+    particles exert on wall w, component c, is accumulated exactly into the expansion
     ``wall_partials[3 w + c, :wall_count[3 w + c]]`` (pardem.exact_sum), so the total does not
     depend on the order of the terms or the number of ranks (``totals=False`` skips it; forces on
     bodies are unchanged); ``wall_contacts[w]`` counts the touching spheres. Candidates are
-    visited in list order (element, wall)."""
-    n_slot = wall_history.shape[1]
+    visited in list order (element, wall). ``energy``: the audit's per-body accumulator (the
+    body's dissipation and the wall's work on it, f · v_wall Δt) or None."""
+    n_wall = wall_type.shape[0]
     n_cols = wall_history.shape[2]
     use_history = n_cols > 0
     hist = wall_history.reshape(-1)
@@ -393,65 +377,69 @@ def wall_forces_listed(law, list_elem, list_wall, n_list, elem_pos, elem_radius,
         if not wall_active[w]:
             continue
         i = list_elem[q]
+        r_i = elem_radius[i]
+        xi = elem_pos[i, 0]
+        yi = elem_pos[i, 1]
+        zi = elem_pos[i, 2]
         delta, nx, ny, nz = wall_overlap(wall_type[w], wall_geom[w], wall_shift[w, 0], wall_shift[w, 1],
-                                         wall_shift[w, 2], elem_pos[i, 0], elem_pos[i, 1], elem_pos[i, 2],
-                                         elem_radius[i])
+                                         wall_shift[w, 2], xi, yi, zi, r_i)
         if delta <= 0.0:
             for c in range(n_cols):
                 wall_history[i, w, c] = 0.0
             continue
-        ratio = wall_contact(law, i, w, (i * n_slot + w) * n_cols, delta, nx, ny, nz, elem_pos, elem_radius,
-                             elem_body, elem_material, body_pos, body_vel, body_omega, body_mass, body_inertia,
-                             wall_vel, wall_material, mat_row, params, hist, use_history, dt, inv_dt, force,
-                             torque, wall_partials, wall_count, wall_contacts, totals)
+        b = elem_body[i]
+        ci = r_i - 0.5 * delta
+        ax = xi - body_pos[b, 0] + ci * nx
+        ay = yi - body_pos[b, 1] + ci * ny
+        az = zi - body_pos[b, 2] + ci * nz
+        wx = body_omega[b, 0]
+        wy = body_omega[b, 1]
+        wz = body_omega[b, 2]
+        vrx = body_vel[b, 0] + wy * az - wz * ay - wall_vel[w, 0]
+        vry = body_vel[b, 1] + wz * ax - wx * az - wall_vel[w, 1]
+        vrz = body_vel[b, 2] + wx * ay - wy * ax - wall_vel[w, 2]
+        r = contact_row_index(law, mat_row, elem_material[i], wall_material[w])
+        h = (i * n_wall + w) * n_cols
+        sx = hist[h] if use_history else 0.0
+        sy = hist[h + 1] if use_history else 0.0
+        sz = hist[h + 2] if use_history else 0.0
+        state = hist[h + HIST_STATE] if use_history else 0.0
+        fx, fy, fz, fn, sx, sy, sz, state, e_damp, e_slide, e_plastic, e_turn = contact_force(
+            law, params, r, delta, nx, ny, nz, vrx, vry, vrz, body_mass[b], r_i, sx, sy, sz, state, use_history, dt,
+            energy is not None)
+        if use_history:
+            hist[h] = sx
+            hist[h + 1] = sy
+            hist[h + 2] = sz
+            hist[h + HIST_STATE] = state
+        rix = 0.0
+        riy = 0.0
+        riz = 0.0
+        mu_r = contact_mu_roll(law, params, r)
+        if mu_r > 0.0:
+            rix, riy, riz, _tjx, _tjy, _tjz = rolling_torques(mu_r, abs(fn), r_i, 0.0, body_inertia[b], 0.0,
+                                                              wx, wy, wz, inv_dt)
+        if energy is not None:
+            energy[b, E_DAMPING] += e_damp
+            energy[b, E_SLIDING] += e_slide
+            energy[b, E_PLASTIC] += e_plastic
+            energy[b, E_TURNOVER] += e_turn
+            energy[b, E_ROLLING] -= (rix * wx + riy * wy + riz * wz) * dt
+            energy[b, E_WALL_WORK] += (fx * wall_vel[w, 0] + fy * wall_vel[w, 1] + fz * wall_vel[w, 2]) * dt
+        force[b, 0] += fx
+        force[b, 1] += fy
+        force[b, 2] += fz
+        torque[b, 0] += ay * fz - az * fy + rix
+        torque[b, 1] += az * fx - ax * fz + riy
+        torque[b, 2] += ax * fy - ay * fx + riz
+        if totals:
+            wall_count[3 * w] = expansion_add(wall_partials[3 * w], wall_count[3 * w], -fx)
+            wall_count[3 * w + 1] = expansion_add(wall_partials[3 * w + 1], wall_count[3 * w + 1], -fy)
+            wall_count[3 * w + 2] = expansion_add(wall_partials[3 * w + 2], wall_count[3 * w + 2], -fz)
+        wall_contacts[w] += 1
+        ratio = delta / r_i
         if ratio > max_ratio:
             max_ratio = ratio
-    stats[STAT_MAX_OVERLAP_RATIO] = max_ratio
-
-
-@njit(cache=True)
-def mesh_wall_forces_listed(law, w, slot0, cand_elem, cand_start, cand_tris, n_cand,
-                            vertices, triangles, tri_patch, vertex_patch_start, vertex_patches, n_patches,
-                            elem_pos, elem_radius, elem_body, elem_material,
-                            body_pos, body_vel, body_omega, body_mass, body_inertia,
-                            wall_shift, wall_vel, wall_material, mat_row, params, wall_history, dt,
-                            force, torque, wall_partials, wall_count, wall_contacts, stats, totals=True):
-    """Accumulate the contact forces of mesh wall ``w`` on the first ``n_cand`` sphere candidates of
-    :func:`pardem.walls.mesh.mesh_candidates`: per sphere, one contact per touched patch
-    (:func:`pardem.walls.mesh.mesh_patch_contacts`), in patch order, each through
-    :func:`wall_contact` as an analytic wall's contact. Patch p's history is slot ``slot0 + p`` of
-    ``wall_history``; the slots of patches a candidate does not touch are zeroed (apart)."""
-    n_slot = wall_history.shape[1]
-    n_cols = wall_history.shape[2]
-    use_history = n_cols > 0
-    hist = wall_history.reshape(-1)
-    max_ratio = stats[STAT_MAX_OVERLAP_RATIO]
-    inv_dt = 1.0 / dt
-    out_patch = np.empty(MAX_PATCHES, np.int64)
-    out_delta = np.empty(MAX_PATCHES, np.float64)
-    out_normal = np.empty((MAX_PATCHES, 3), np.float64)
-    lp, ld2, lq, lt, lf = patch_scratch()
-    for k in range(n_cand):
-        i = cand_elem[k]
-        nc = mesh_patch_contacts(elem_pos[i, 0] - wall_shift[w, 0], elem_pos[i, 1] - wall_shift[w, 1],
-                                 elem_pos[i, 2] - wall_shift[w, 2], elem_radius[i],
-                                 cand_tris[cand_start[k]:cand_start[k + 1]], vertices, triangles, tri_patch,
-                                 vertex_patch_start, vertex_patches, out_patch, out_delta, out_normal,
-                                 lp, ld2, lq, lt, lf)
-        c = 0
-        for p in range(n_patches):
-            if c < nc and out_patch[c] == p:
-                ratio = wall_contact(law, i, w, (i * n_slot + slot0 + p) * n_cols, out_delta[c], out_normal[c, 0],
-                                     out_normal[c, 1], out_normal[c, 2], elem_pos, elem_radius, elem_body,
-                                     elem_material, body_pos, body_vel, body_omega, body_mass, body_inertia,
-                                     wall_vel, wall_material, mat_row, params, hist, use_history, dt, inv_dt,
-                                     force, torque, wall_partials, wall_count, wall_contacts, totals)
-                if ratio > max_ratio:
-                    max_ratio = ratio
-                c += 1
-            else:
-                for col in range(n_cols):
-                    wall_history[i, slot0 + p, col] = 0.0
     stats[STAT_MAX_OVERLAP_RATIO] = max_ratio
 
 
@@ -494,3 +482,52 @@ def start_body_forces(force, torque, body_mass, gx, gy, gz, n_owned):
 def empty_history(n_rows: int, needed: bool) -> np.ndarray:
     """History array for n_rows contacts; zero columns when the scene needs no history."""
     return np.zeros((n_rows, HISTORY_COLUMNS if needed else 0))
+
+
+@njit(cache=True)
+def pair_stored_energy(law, pair_i, pair_j, n_pairs, n_owned_elem, elem_radius, elem_body, elem_material,
+                       mat_row, params, history, pair_overlap, pair_fn, out):
+    """Energy (J) held by the acting pairs whose first element is owned, added per body of that
+    element: ``out[b, 0]`` the normal springs (the law's ``stored_energy`` at the last force
+    evaluation's overlap and state), ``out[b, 1]`` the tangential springs |f_t|²/(2 k_t)."""
+    n_cols = history.shape[1]
+    for k in range(n_pairs):
+        i = pair_i[k]
+        if i >= n_owned_elem or not (pair_overlap[k] > 0.0 or pair_fn[k] != 0.0):
+            continue
+        j = pair_j[k]
+        r_i = elem_radius[i]
+        r_j = elem_radius[j]
+        r = contact_row_index(law, mat_row, elem_material[i], elem_material[j])
+        state = history[k, HIST_STATE] if n_cols > 0 else 0.0
+        u_n, k_t = contact_stored_energy(law, params, r, pair_overlap[k], r_i * r_j / (r_i + r_j), state)
+        b = elem_body[i]
+        out[b, 0] += u_n
+        if n_cols > 0 and k_t > 0.0:
+            out[b, 1] += (history[k, 0] ** 2 + history[k, 1] ** 2 + history[k, 2] ** 2) / (2.0 * k_t)
+
+
+@njit(cache=True)
+def wall_stored_energy(law, list_elem, list_wall, n_list, elem_pos, elem_radius, elem_body, elem_material,
+                       wall_type, wall_geom, wall_shift, wall_active, wall_material, mat_row, params,
+                       wall_history, out):
+    """:func:`pair_stored_energy` for the analytic walls' listed contacts (R* = R_i)."""
+    n_cols = wall_history.shape[2]
+    for q in range(n_list):
+        w = list_wall[q]
+        if not wall_active[w]:
+            continue
+        i = list_elem[q]
+        delta, _nx, _ny, _nz = wall_overlap(wall_type[w], wall_geom[w], wall_shift[w, 0], wall_shift[w, 1],
+                                            wall_shift[w, 2], elem_pos[i, 0], elem_pos[i, 1], elem_pos[i, 2],
+                                            elem_radius[i])
+        if delta <= 0.0:
+            continue
+        r = contact_row_index(law, mat_row, elem_material[i], wall_material[w])
+        state = wall_history[i, w, HIST_STATE] if n_cols > 0 else 0.0
+        u_n, k_t = contact_stored_energy(law, params, r, delta, elem_radius[i], state)
+        b = elem_body[i]
+        out[b, 0] += u_n
+        if n_cols > 0 and k_t > 0.0:
+            out[b, 1] += (wall_history[i, w, 0] ** 2 + wall_history[i, w, 1] ** 2
+                          + wall_history[i, w, 2] ** 2) / (2.0 * k_t)

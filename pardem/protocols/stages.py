@@ -23,10 +23,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable
 
-from pardem.config import ConfigError
 from pardem.engine import InstabilityError
-from pardem.io.checkpoint import (CheckpointError, find_checkpoint, latest_checkpoint, read_checkpoint,
-                                  restore_checkpoint, write_checkpoint)
 
 
 @dataclass
@@ -178,6 +175,7 @@ class ProtocolRun:
     # ------------------------------------------------------------ checkpoints
     def restore(self, path: str, option: str = "--restart") -> dict:
         """Continue from a checkpoint of this protocol part (collective); returns its manifest."""
+        from pardem.io.checkpoint import CheckpointError, latest_checkpoint, read_checkpoint, restore_checkpoint
         ck = latest_checkpoint(path)
         loaded = read_checkpoint(ck)
         saved = loaded[1].get("protocol")
@@ -195,6 +193,7 @@ class ProtocolRun:
         return manifest
 
     def _write(self, k: int, stage: Stage, counters: dict) -> str:
+        from pardem.io.checkpoint import write_checkpoint
         protocol = {"name": self.name, "params": self.params, "state": self.state, "results": self.results,
                     "series": self.recorder.rows, "stage": {"index": k, "name": stage.name, **counters},
                     "wall_time_s": self.elapsed()}
@@ -228,13 +227,25 @@ class ProtocolRun:
             raise Interrupted(msg, path)
 
     # ----------------------------------------------------------------- stages
+    def _measurement(self, stage: Stage) -> dict:
+        """A series row: the protocol's measurement, the stage, and the energy audit's balance terms
+        summed since the run's start (``energy_*``, J; pardem.energy)."""
+        m = self.measure(self.ctx)
+        m["stage"] = stage.name
+        if self.sim.energy_audit is not None:
+            m.update(self.sim.energy_audit.series_terms())
+        return m
+
     def run(self, stage: Stage, describe: Callable[[dict], str] | None = None) -> StageResult:
         """Run one stage until its condition holds or its time budget is spent (see the class docstring).
 
         ``describe``: the progress-line text of a measurement (default: the run's)."""
+        from pardem.io.checkpoint import CheckpointError
         sim, ctx = self.sim, self.ctx
         describe = describe or self.describe
         k = self._index
+        if sim.energy_audit is not None:
+            sim.energy_audit.stage = stage.name       # the audit's message names the stage
         self._index += 1
         resume = self._resume
         if resume is not None and k < resume["index"]:
@@ -256,8 +267,7 @@ class ProtocolRun:
         while True:
             if checks:
                 if since_record >= stage.record_interval:
-                    m = self.measure(ctx)
-                    m["stage"] = stage.name
+                    m = self._measurement(stage)
                     self.recorder.add(m)
                     since_record = 0
                     frac = stage.progress(ctx) if stage.progress else (sim.time - t0) / stage.max_time
@@ -279,8 +289,7 @@ class ProtocolRun:
                 self.results.append(res.__dict__)
                 return res
             since_record += stage.check_interval
-        m = self.measure(ctx)
-        m["stage"] = stage.name
+        m = self._measurement(stage)
         self.recorder.add(m)
         elapsed = time.perf_counter() - w0
         self.progress.report(stage.name, sim, sim.step_count - s0, elapsed, 1.0,
@@ -296,6 +305,7 @@ class ProtocolRun:
 
 def check_restart_dir(restart: str, out_dir: str):
     """A protocol run continues in its own directory: ``--restart`` names ``--out`` (or a path inside it)."""
+    from pardem.config import ConfigError
     r, o = os.path.realpath(restart), os.path.realpath(out_dir)
     if r != o and not r.startswith(o + os.sep):
         raise ConfigError(f"--restart {restart}: a protocol run continues in its own directory; "
@@ -306,6 +316,7 @@ def part_checkpoint(part_dir: str, restart) -> str | None:
     """The checkpoint a protocol part in ``part_dir`` continues from on ``--restart``: ``restart``
     itself when it names one of the part's checkpoints (an older one, when the newest is damaged),
     else the part's newest; None without ``restart`` or when the part has none."""
+    from pardem.io.checkpoint import find_checkpoint
     if restart is None:
         return None
     r = os.path.realpath(restart)

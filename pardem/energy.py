@@ -1,0 +1,235 @@
+"""Energy audit: the energy balance of the whole scene per measurement interval (docs/physics.md §3.1).
+
+Over an interval (one chunk of :meth:`pardem.engine.Simulation.run`) the balance is
+
+    ΔK + ΔU + D = W_gravity + W_walls,        residual R = ΔK + ΔU + D − W_gravity − W_walls
+
+with K the kinetic energy (translational and rotational) less the velocity-Verlet term
+Δt²/8 (|F|²/m + τ·I⁻¹τ) (the integrator's shadow kinetic energy: it makes ΔK equal the
+trapezoidal work of the forces, so an undamped linear contact conserves K + U to round-off),
+U the energy held by the normal springs (the laws' own ``stored_energy``, EEPA's branches and
+adhesion included) and the tangential springs, W_gravity = −Δ(potential energy), W_walls the
+work of moving walls and D what the laws dissipated (dashpots, sliding, rolling resistance,
+plasticity), accumulated per contact in the force loops (``contact.forces``, columns ``E_*``).
+R is energy the integration created (R > 0) or lost; relative to the energy turned over in the
+interval (the |work| of every contact force on its contact's relative motion, step by step, plus
+|W_gravity| and |W_walls|) it measures how far the time step is from resolving the contacts. Above
+``threshold`` the run stops with :class:`EnergyAuditError`.
+
+Every total is an exact sum (``pardem.exact_sum``): the per-body accumulator is summed into this
+rank's exact expansions at every neighbour rebuild (before bodies change rank) and at the end of
+each interval, and the expansions are totalled across ranks by one reduction, so every term is
+the same on any number of ranks, bit for bit. The audit only reads state: trajectories are the
+same with it on or off.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from pardem.contact.forces import (E_DAMPING, E_PLASTIC, E_ROLLING, E_SLIDING, E_TURNOVER, E_WALL_WORK,
+                                   N_ENERGY, pair_stored_energy, wall_stored_energy)
+from pardem.exact_sum import TREE_WIDTH, expansion_add
+from pardem.integrate.verlet import angular_velocity
+
+# order of the state quantities summed at an interval's ends
+_STATE = ("kinetic_J", "shadow_J", "potential_J", "spring_normal_J", "spring_tangential_J")
+DISSIPATION = {"damping_J": E_DAMPING, "sliding_J": E_SLIDING, "rolling_J": E_ROLLING,
+               "plastic_J": E_PLASTIC}
+DEFAULT_THRESHOLD = 0.2            # residual / turnover of one interval; docs/physics.md §3.1
+SAFE_FRACTION = 0.4                # the largest Δt/T_c the stability study found unchanged
+EXIT_STATUS = 65                   # `pardem run` exit status of a run the audit stopped (EX_DATAERR)
+_FLOOR = 1e-9                      # turnover floor, relative to the scene's energy scale (a bed at rest)
+
+
+class EnergyAuditError(RuntimeError):
+    """The energy balance of an interval failed (raised on every rank together)."""
+
+
+@njit(cache=True)
+def add_columns(values, n_rows, partials, counts):
+    """Add ``values[:n_rows, c]`` exactly to the expansion ``partials[c, :counts[c]]`` of each column
+    and zero those rows (the per-body accumulator is then empty)."""
+    for b in range(n_rows):
+        for c in range(values.shape[1]):
+            x = values[b, c]
+            if x != 0.0:
+                counts[c] = expansion_add(partials[c], counts[c], x)
+                values[b, c] = 0.0
+
+
+class EnergyAudit:
+    """The balance of a :class:`~pardem.engine.Simulation` interval by interval (module docstring).
+
+    ``threshold``: the residual over the turnover above which :meth:`close` raises; ``stage``
+    names the running stage in the message (set by the protocols). ``totals`` holds the terms
+    summed over every closed interval of the run (J), ``last`` the last interval's record."""
+
+    def __init__(self, threshold: float = DEFAULT_THRESHOLD):
+        self.threshold = float(threshold)
+        self.stage = ""
+        self.partials = np.zeros((N_ENERGY, TREE_WIDTH))
+        self.counts = np.zeros(N_ENERGY, np.int64)
+        self.start = None              # state energies at the open interval's start
+        self.mark = None               # what the state energies were computed from
+        self.totals = {k: 0.0 for k in ("gravity_work_J", "wall_work_J", *DISSIPATION, "residual_J",
+                                         "turnover_J")}
+        self.max_ratio = 0.0
+        self.stage_max_ratio = 0.0     # the largest ratio since ``stage`` was last set to a new name
+        self._max_of = ""
+        self.intervals = 0
+        self.last: dict = {}
+
+    # ---------------------------------------------------------------- accumulation
+    def accumulator(self, sim) -> np.ndarray:
+        """The per-body accumulator the force loops add to (allocated for the current rows; only
+        ever resized while empty: rows change at rebuilds and between intervals, both flushed)."""
+        acc = sim._energy_acc
+        if acc is None or acc.shape[0] != sim.body_gid.shape[0]:
+            acc = sim._energy_acc = np.zeros((sim.body_gid.shape[0], N_ENERGY))
+        return acc
+
+    def flush(self, sim):
+        """Move the owned rows of the accumulator into this rank's exact expansions."""
+        acc = sim._energy_acc
+        if acc is not None and acc.shape[0]:
+            add_columns(acc, min(sim.n_bodies, acc.shape[0]), self.partials, self.counts)
+            acc[:] = 0.0          # ghost rows: their contributions belong to the owner rank
+
+    # ---------------------------------------------------------------- state energies
+    @staticmethod
+    def state_energies(sim) -> dict:
+        """Kinetic, shadow (the Δt²/8 term), potential and spring energies (J), exact sums (collective)."""
+        n = sim.n_bodies
+        per = np.zeros((n, len(_STATE)))
+        if n:
+            m = sim.body_mass[:n]
+            per[:, 0] = 0.5 * (m * np.einsum("ij,ij->i", sim.body_vel[:n], sim.body_vel[:n])
+                               + np.einsum("ij,ij->i", sim.body_omega[:n], sim.body_angmom[:n]))
+            w_tau = np.zeros((n, 3))
+            angular_velocity(sim.body_quat, sim.body_torque, sim.body_inertia, sim.body_isotropic, w_tau, n)
+            f = sim.body_force[:n]
+            per[:, 1] = -(sim.dt * sim.dt / 8.0) * (np.einsum("ij,ij->i", f, f) * sim.body_inv_mass[:n]
+                                                     + np.einsum("ij,ij->i", w_tau, sim.body_torque[:n]))
+            per[:, 2] = -m * ((sim.body_pos[:n] - sim.box_lo[None, :]) @ sim.gravity)
+        springs = np.zeros((sim.body_gid.shape[0], 2))
+        v = sim.verlet
+        if v is not None and v.n and sim.pair_overlap.shape[0] == v.n:
+            pair_stored_energy(sim._pair_law, v.pair_i, v.pair_j, v.n, sim.n_elem_owned, sim.elem_radius,
+                               sim.elem_body, sim.elem_material, sim.mat_row, sim.params, sim.pair_history,
+                               sim.pair_overlap, sim.pair_fn, springs)
+        if len(sim.walls):
+            wall_stored_energy(sim._wall_law, sim._wall_list_elem, sim._wall_list_wall, sim._wall_list_n,
+                               sim.elem_pos, sim.elem_radius, sim.elem_body, sim.elem_material, sim.wall_type,
+                               sim.wall_geom, sim.wall_shift, sim.wall_active, sim.wall_material, sim.mat_row,
+                               sim.params, sim.wall_history, springs)
+        per[:, 3:5] = springs[:n]
+        partials = np.zeros((len(_STATE) + 1, TREE_WIDTH))
+        counts = np.zeros(len(_STATE) + 1, np.int64)
+        add_columns(per, n, partials, counts)
+        scale = np.zeros((max(n, 1), 1))
+        if n:       # the energy scale of the turnover floor: m |g| × box height per body
+            scale[:n, 0] = sim.body_mass[:n] * (float(np.linalg.norm(sim.gravity)) *
+                                                float(np.max(sim.box_hi - sim.box_lo)))
+        c = np.zeros(1, np.int64)
+        add_columns(scale, n, partials[-1:], c)
+        counts[-1] = c[0]
+        tot = sim.domain.exact_sums(partials, counts)
+        out = dict(zip(_STATE, (float(x) for x in tot[:-1])))
+        out["scale_J"] = float(tot[-1])
+        return out
+
+    @staticmethod
+    def _mark(sim):
+        return (sim.step_count, sim.scene_version, sim.dt, sim.wall_shift.tobytes(), sim.wall_active.tobytes())
+
+    def open(self, sim):
+        """Start an interval at the current state (collective); the last interval's end is reused when
+        nothing changed since (same step, same bodies, walls where they were)."""
+        mark = self._mark(sim)
+        if self.start is None or self.mark != mark:
+            self.flush(sim)
+            self.partials[:] = 0.0
+            self.counts[:] = 0
+            self.start = self.state_energies(sim)
+            self.mark = mark
+
+    def close(self, sim) -> dict:
+        """End the interval (collective): its balance, added to :attr:`totals`; raises
+        :class:`EnergyAuditError` when the residual exceeds ``threshold`` of the turnover."""
+        self.flush(sim)
+        d = sim.domain.exact_sums(self.partials, self.counts)
+        self.partials[:] = 0.0
+        self.counts[:] = 0
+        end = self.state_energies(sim)
+        s = self.start
+        rec = {"step": sim.step_count, "steps": sim.step_count - self.mark[0]}
+        for k in _STATE:
+            rec[k] = end[k]
+        d_kinetic = (end["kinetic_J"] + end["shadow_J"]) - (s["kinetic_J"] + s["shadow_J"])
+        d_springs = (end["spring_normal_J"] + end["spring_tangential_J"]) - \
+            (s["spring_normal_J"] + s["spring_tangential_J"])
+        rec["gravity_work_J"] = -(end["potential_J"] - s["potential_J"])
+        rec["wall_work_J"] = float(d[E_WALL_WORK])
+        for k, c in DISSIPATION.items():
+            rec[k] = float(d[c])
+        dissipated = sum(rec[k] for k in DISSIPATION)
+        rec["residual_J"] = d_kinetic + d_springs + dissipated - rec["gravity_work_J"] - rec["wall_work_J"]
+        # the energy turned over: what the contact forces moved (Σ |work| per contact and step) and
+        # what gravity and the walls put in or took out
+        turnover = float(d[E_TURNOVER]) + abs(rec["gravity_work_J"]) + abs(rec["wall_work_J"])
+        rec["turnover_J"] = turnover
+        floor = _FLOOR * end["scale_J"]
+        rec["residual_ratio"] = rec["residual_J"] / max(turnover, floor) if max(turnover, floor) > 0 else 0.0
+        for k in self.totals:
+            self.totals[k] += rec[k]
+        self.intervals += 1
+        self.max_ratio = max(self.max_ratio, rec["residual_ratio"])
+        if self._max_of != self.stage:
+            self._max_of, self.stage_max_ratio = self.stage, 0.0
+        self.stage_max_ratio = max(self.stage_max_ratio, rec["residual_ratio"])
+        self.last = rec
+        self.start = end
+        self.mark = self._mark(sim)
+        if not math.isfinite(rec["residual_ratio"]) or rec["residual_ratio"] > self.threshold:
+            raise EnergyAuditError(self.message(sim, rec))
+        return rec
+
+    def message(self, sim, rec) -> str:
+        """The one line a failed interval stops the run with."""
+        frac = getattr(sim, "dt_fraction", float("nan"))
+        cure = min(SAFE_FRACTION, 0.5 * frac) if math.isfinite(frac) else SAFE_FRACTION
+        where = f"stage '{self.stage}', " if self.stage else ""
+        return (f"energy audit: {where}steps {sim.step_count - rec['steps']}-{sim.step_count}: the integration "
+                f"created {rec['residual_J']:.3g} J, {rec['residual_ratio']:.3g} of the {rec['turnover_J']:.3g} J "
+                f"turned over (limit simulation.energy_audit_threshold = {self.threshold:g}); the time step "
+                f"{frac:.3g} T_c does not resolve the contacts: reduce the time step to <= {cure:.2g} T_c")
+
+    # ---------------------------------------------------------------- records
+    def series_terms(self) -> dict:
+        """The balance terms summed since the run's start (J), for time series and summaries."""
+        out = {f"energy_{k}": v for k, v in self.totals.items()}
+        for k in _STATE:
+            out[f"energy_{k}"] = (self.start or {}).get(k, float("nan"))
+        out["energy_stage_max_ratio"] = self.stage_max_ratio
+        return out
+
+    def summary(self) -> dict:
+        return {"threshold": self.threshold, "intervals": self.intervals, "max_residual_ratio": self.max_ratio,
+                "totals_J": dict(self.totals), "last_interval": dict(self.last)}
+
+    def state(self) -> dict:
+        """What a checkpoint keeps (JSON): the run's totals (the open interval restarts at the restore)."""
+        return {"totals": dict(self.totals), "max_ratio": self.max_ratio, "intervals": self.intervals,
+                "stage_max": [self._max_of, self.stage_max_ratio]}
+
+    def restore(self, st: dict | None):
+        if not st:
+            return
+        self.totals.update(st["totals"])
+        self.max_ratio = float(st["max_ratio"])
+        self.intervals = int(st["intervals"])
+        self._max_of, self.stage_max_ratio = st["stage_max"][0], float(st["stage_max"][1])
+        self.start = self.mark = None
