@@ -29,70 +29,21 @@ Layout (units SI; see README "Scene files")::
 from __future__ import annotations
 
 import copy
+import hashlib
 import math
 import tomllib
 from typing import Any
 
 import numpy as np
 
+from pardem import scaling
 from pardem.contact.laws import BY_NAME as CONTACT_LAWS
 from pardem.contact.laws.base import REQUIRED as _LAW_REQUIRED
 from pardem.energy import DEFAULT_THRESHOLD as ENERGY_AUDIT_THRESHOLD
+from pardem.particles.shapes import paired_sphere_template, sphere_template
+from pardem.schema import REQ, ConfigError, _check_table, _positive  # noqa: F401 (ConfigError: the error of every config check)
 
 
-class ConfigError(ValueError):
-    """Invalid configuration; the message names the key path and the rule."""
-
-
-REQ = object()  # marker: required
-
-_NUM = (int, float)
-
-
-def _vec3(v):
-    return isinstance(v, list) and len(v) == 3 and all(isinstance(x, _NUM) and not isinstance(x, bool) for x in v)
-
-
-def _bool3(v):
-    return isinstance(v, list) and len(v) == 3 and all(isinstance(x, bool) for x in v)
-
-
-def _all_finite(v) -> bool:
-    """True unless ``v`` (a number or nested lists) holds a nan or an infinity."""
-    if isinstance(v, float):
-        return math.isfinite(v)
-    if isinstance(v, list):
-        return all(_all_finite(x) for x in v)
-    return True
-
-
-# key: (type or predicate, default, rule text)
-_T = {
-    "num": (lambda v: isinstance(v, _NUM) and not isinstance(v, bool), "a number"),
-    "int": (lambda v: isinstance(v, int) and not isinstance(v, bool), "an integer"),
-    "str": (lambda v: isinstance(v, str), "a string"),
-    "bool": (lambda v: isinstance(v, bool), "true or false"),
-    "vec3": (_vec3, "a list of 3 numbers"),
-    "bool3": (_bool3, "a list of 3 booleans"),
-    "pair": (lambda v: isinstance(v, list) and len(v) == 2 and all(isinstance(x, str) for x in v),
-             "a list of 2 material names"),
-    "num2": (lambda v: isinstance(v, list) and len(v) == 2 and all(isinstance(x, _NUM) for x in v),
-             "a list of 2 numbers"),
-    "range": (lambda v: isinstance(v, list) and len(v) == 2 and all(
-        isinstance(x, _NUM) and not isinstance(x, bool) and not math.isnan(x) for x in v),
-        "a list of 2 numbers [lo, hi] (-inf and inf allowed)"),
-    "table": (lambda v: isinstance(v, dict), "a table"),
-    "int3": (lambda v: isinstance(v, list) and len(v) == 3 and all(isinstance(x, int) and x >= 1 for x in v),
-             "a list of 3 positive integers"),
-    "points": (lambda v: isinstance(v, list) and all(_vec3(p) for p in v), "a list of [x, y, z] points"),
-    "spheres": (lambda v: isinstance(v, list) and len(v) >= 1 and all(
-        isinstance(p, list) and len(p) == 4 and all(isinstance(x, _NUM) for x in p) for p in v),
-        "a list of [x, y, z, r] spheres"),
-}
-
-#: Kinds whose numbers may be infinite; every other number of a config must be finite (no nan, no inf).
-#: ``table`` values are checked by their own schema.
-_INF_ALLOWED = ("range", "table")
 
 SIMULATION = {"gravity": ("vec3", [0.0, 0.0, -9.81]), "dt": ("num", None), "dt_fraction": ("num", None),
               "skin": ("num", None), "seed": ("int", 0), "max_overlap_fraction": ("num", 0.5),
@@ -129,47 +80,6 @@ RUN = {"steps": ("int", None), "until": ("num", None), "log_interval": ("int", 1
 TOP = {"uniaxial": "table", "silo": "table", "scaling": "table", "simulation": "table", "domain": "table", "materials": "table", "contacts": "list", "species": "table",
        "walls": "list", "bodies": "list", "insert": "list", "run": "table", "decomposition": "table",
        "output": "table"}
-
-
-_FLOAT_KINDS = ("num", "vec3", "num2")
-
-
-def _as_float(v):
-    """A number, or a list of numbers, as float(s)."""
-    return [float(x) for x in v] if isinstance(v, list) else float(v)
-
-
-def _check_table(data: dict, schema: dict, path: str) -> dict:
-    """Validate keys of one table against a schema; return a copy with defaults filled in."""
-    if not isinstance(data, dict):
-        raise ConfigError(f"{path}: must be a table")
-    for key in data:
-        if key not in schema:
-            allowed = ", ".join(sorted(schema))
-            raise ConfigError(f"{path}.{key}: unknown key (allowed: {allowed})")
-    out = {}
-    for key, (kind, default) in schema.items():
-        full = f"{path}.{key}"
-        if key in data:
-            check, rule = _T[kind]
-            if not check(data[key]):
-                raise ConfigError(f"{full}: must be {rule}, got {data[key]!r}")
-            if kind not in _INF_ALLOWED and not _all_finite(data[key]):
-                raise ConfigError(f"{full}: must be finite (nan and inf are not allowed), got {data[key]!r}")
-            # numbers as floats: `--set k2=3500` and `k2 = 3500.0` are the same physics (fingerprint)
-            out[key] = _as_float(data[key]) if kind in _FLOAT_KINDS else data[key]
-        elif default is REQ:
-            raise ConfigError(f"{full}: required value missing")
-        elif default is not None:
-            out[key] = copy.deepcopy(default)
-    return out
-
-
-def _positive(value, path, allow_zero=False):
-    if value is None:
-        return
-    if not (value > 0 or (allow_zero and value == 0)) or not math.isfinite(value):
-        raise ConfigError(f"{path}: must be {'>= 0' if allow_zero else '> 0'}, got {value}")
 
 
 def contact_law(model, path: str):
@@ -256,7 +166,6 @@ def _body_half_extent(sp: dict) -> np.ndarray:
     sphere 0.75 d along x and d/2 across, scaled by the smallest factor the radius
     distribution can draw. Clumps: zero (their principal frame is only known once the
     template is built)."""
-    from pardem.particles.shapes import paired_sphere_template, sphere_template
     if sp["shape"] == "sphere":
         tmpl = sphere_template(sp["radius"])
     elif sp["shape"] == "paired":
@@ -459,7 +368,6 @@ def validate(raw: dict) -> dict:
     _positive(cfg["run"].get("until"), "run.until")
     _positive(cfg["run"]["log_interval"], "run.log_interval")
     if "scaling" in raw:                       # coarse graining, docs/physics.md §4 (pardem.scaling)
-        from pardem import scaling
         cfg["scaling"] = raw["scaling"]
         cfg = scaling.apply(cfg)
     # every material pair that can touch needs a contact model
@@ -555,3 +463,38 @@ def to_toml(cfg: dict) -> str:
             lines += [f"{k} = {val(v)}" for k, v in body.items()]
             lines.append("")
     return "\n".join(lines)
+
+
+def physics_sections(cfg: dict) -> dict:
+    """The physics of a resolved configuration: everything but run, output, decomposition."""
+    return {k: v for k, v in cfg.items() if k not in ("run", "output", "decomposition")}
+
+
+def config_fingerprint(cfg: dict) -> str:
+    """Hash of :func:`physics_sections` (a restart is refused when it differs)."""
+    return hashlib.sha256(to_toml(physics_sections(cfg)).encode()).hexdigest()[:16]
+
+
+def first_difference(saved, current, key: str = "") -> str | None:
+    """``KEY: A there, B here`` for the first key (dotted path, list positions as numbers) whose
+    value differs between two JSON-like trees; None when they are equal."""
+    if isinstance(saved, dict) and isinstance(current, dict):
+        for k in list(saved) + [k for k in current if k not in saved]:
+            sub = f"{key}.{k}" if key else str(k)
+            if k not in current:
+                return f"{sub}: {saved[k]!r} in the checkpoint, not set here"
+            if k not in saved:
+                return f"{sub}: not set in the checkpoint, {current[k]!r} here"
+            d = first_difference(saved[k], current[k], sub)
+            if d:
+                return d
+        return None
+    if isinstance(saved, (list, tuple)) and isinstance(current, (list, tuple)) and len(saved) == len(current):
+        for i, (a, b) in enumerate(zip(saved, current)):
+            d = first_difference(a, b, f"{key}.{i}")
+            if d:
+                return d
+        return None
+    same = saved == current or (isinstance(saved, float) and isinstance(current, float)
+                                and math.isnan(saved) and math.isnan(current))
+    return None if same else f"{key}: {saved!r} in the checkpoint, {current!r} here"

@@ -31,8 +31,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from pardem.contact.forces import (N_STATS, STAT_CONTACTS, STAT_MAX_OVERLAP_RATIO, start_body_forces,
-                                   build_wall_list, empty_history, pair_forces, pair_law, wall_forces_listed,
-                                   wall_law)
+                                   build_wall_list, empty_history, mesh_wall_forces_listed, pair_forces, pair_law,
+                                   wall_forces_listed, wall_law)
 from pardem.contact.laws import law_of_row
 from pardem.contact.laws.base import N_PARAMS
 from pardem.decomposition.serial import SerialDomain
@@ -41,6 +41,7 @@ from pardem.integrate.verlet import angular_velocity, kick, kick_drift, place_el
 from pardem.neighbor.verlet import VerletList, max_displacement_sq, remap_history
 from pardem.particles.shapes import ClumpTemplate
 from pardem.walls.geometry import WALL_GEOM_SIZE
+from pardem.walls.mesh import mesh_candidates
 from pardem.walls.walls import Wall
 
 MAX_MEMBERS = 16
@@ -445,6 +446,8 @@ class Simulation:
         return set().union(*self.domain.allgather(mats))
 
     extra_materials: tuple = ()
+    _mesh_slot0: dict = {}      # mesh wall index -> its first wall-history slot (_prepare_tables)
+    _mesh_lists: dict = {}      # mesh wall index -> its sphere–triangle candidates (_build_mesh_list)
 
     def _prepare_tables(self):
         if self._ready:
@@ -469,8 +472,15 @@ class Simulation:
         self.uses_wall_history = self._needs_history(self._used_rows(False))
         m = self.n_elem_owned
         cols = 4 if self.uses_wall_history else 0
-        if self.wall_history is None or self.wall_history.shape[1:] != (w, cols):
-            self.wall_history = np.zeros((m, w, cols))
+        # wall-history slots: wall k's is slot k; a mesh wall's patches follow all walls' slots
+        n_slots = w
+        self._mesh_slot0 = {}
+        for k, wl in enumerate(self.walls):
+            if wl.kind == "mesh":
+                self._mesh_slot0[k] = n_slots
+                n_slots += wl.n_history_slots
+        if self.wall_history is None or self.wall_history.shape[1:] != (n_slots, cols):
+            self.wall_history = np.zeros((m, n_slots, cols))
         if self.pair_history is None:
             self.pair_history = empty_history(0, self.uses_pair_history)
         r_max = self.max_element_radius()
@@ -598,6 +608,35 @@ class Simulation:
             self._wall_list_wall = np.zeros(cap, np.int64)
         self._wall_list_n = n
         self._wall_list_shift = self.wall_shift.copy()
+        self._mesh_lists = {k: self._build_mesh_list(k, slot0) for k, slot0 in self._mesh_slot0.items()}
+
+    def _build_mesh_list(self, k: int, slot0: int):
+        """Sphere–triangle candidates of mesh wall ``k`` (same margin as the analytic walls' list);
+        the patch history of the spheres left out is zeroed (they are apart)."""
+        m = self.n_elem_owned
+        mesh = self.walls[k].mesh
+        margin = 2.0 * self.skin
+        if mesh.cell_start is None:
+            mesh.bin(self.max_element_radius() + margin)
+        old = getattr(self, "_mesh_lists", {}).get(k)
+        cap_e, cap_t = (old[0].shape[0], old[2].shape[0]) if old is not None else (64, 256)
+        while True:
+            cand_elem = np.zeros(cap_e, np.int64)
+            cand_start = np.zeros(cap_e + 1, np.int64)
+            cand_tris = np.zeros(cap_t, np.int64)
+            n, n_tri = mesh_candidates(m, self.elem_pos, self.elem_radius, self.wall_shift[k, 0],
+                                       self.wall_shift[k, 1], self.wall_shift[k, 2], margin, mesh.vertices,
+                                       mesh.triangles, mesh.grid_lo, mesh.cell_size, mesh.grid_dims,
+                                       mesh.cell_start, mesh.cell_tris, cand_elem, cand_start, cand_tris)
+            if n <= cap_e and n_tri <= cap_t:
+                break
+            cap_e = max(cap_e, int(1.5 * n) + 64)
+            cap_t = max(cap_t, int(1.5 * n_tri) + 256)
+        if self.wall_history.shape[2] > 0:
+            apart = np.ones(m, np.bool_)
+            apart[cand_elem[:n]] = False
+            self.wall_history[apart, slot0:slot0 + mesh.n_patches] = 0.0
+        return cand_elem, cand_start, cand_tris, n
 
     def _compute_forces(self, wall_totals: bool = True):
         """Forces and torques on bodies; with ``wall_totals`` also the exact (rank-independent)
@@ -618,6 +657,19 @@ class Simulation:
                         self.wall_material, self.mat_row, self.params, self.wall_history, self.dt,
                         self.body_force, self.body_torque, self.wall_partials, self.wall_partial_count,
                         self.wall_contacts, self._stats, wall_totals, energy)
+            for k, (cand_elem, cand_start, cand_tris, n) in self._mesh_lists.items():
+                if not self.wall_active[k]:
+                    continue
+                mesh = self.walls[k].mesh
+                mesh_wall_forces_listed(self._wall_law, k, self._mesh_slot0[k], cand_elem, cand_start, cand_tris, n,
+                                        mesh.vertices, mesh.triangles, mesh.tri_patch, mesh.vertex_patch_start,
+                                        mesh.vertex_patches, mesh.n_patches, self.elem_pos, self.elem_radius,
+                                        self.elem_body, self.elem_material, self.body_pos, self.body_vel,
+                                        self.body_omega, self.body_mass, self.body_inertia_scalar, self.wall_shift,
+                                        self.wall_vel, self.wall_material, self.mat_row, self.params,
+                                        self.wall_history, self.dt, self.body_force, self.body_torque,
+                                        self.wall_partials, self.wall_partial_count, self.wall_contacts,
+                                        self._stats, wall_totals, energy)
             if wall_totals:
                 self.wall_force[:] = self.domain.exact_sums(self.wall_partials,
                                                             self.wall_partial_count).reshape(-1, 3)

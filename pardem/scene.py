@@ -18,14 +18,20 @@ import uuid
 
 import numpy as np
 
-from pardem.config import ConfigError, to_toml
+from pardem.config import ConfigError, config_fingerprint, physics_sections, to_toml
 from pardem.contact.laws import BY_NAME as CONTACT_LAWS
 from pardem.contact.laws.base import youngs_modulus as _youngs
 from pardem.energy import EnergyAudit, EnergyAuditError
 from pardem.engine import InstabilityError, SceneError, Simulation
+from pardem.io.checkpoint import StopSignal, clear_run_outputs, find_checkpoint, restore_checkpoint, \
+    write_checkpoint
+from pardem.io.errors import OutputError, describe_os_error, writing
+from pardem.io.snapshot import SnapshotWriter, sim_series
 from pardem.insertion import BoxRegion, CylinderRegion, InsertionError, insert_random, morton_order, radius_scales
+from pardem.measure import coordination_number, kinetic_energy, max_over_mean
 from pardem.particles.quaternion import random_unit_quaternions
 from pardem.particles.shapes import clump_template, paired_sphere_template, sphere_template
+from pardem.stability import dt_warning
 from pardem.walls.walls import ConstantVelocity, Fixed, MoveToPosition, MoveUntilForce, Wall
 
 
@@ -221,40 +227,6 @@ class Progress:
         self.stream.flush()
 
 
-def physics_sections(cfg: dict) -> dict:
-    """The physics of a resolved configuration: everything but run, output, decomposition."""
-    return {k: v for k, v in cfg.items() if k not in ("run", "output", "decomposition")}
-
-
-def config_fingerprint(cfg: dict) -> str:
-    """Hash of :func:`physics_sections` (a restart is refused when it differs)."""
-    import hashlib
-    return hashlib.sha256(to_toml(physics_sections(cfg)).encode()).hexdigest()[:16]
-
-
-def first_difference(saved, current, key: str = "") -> str | None:
-    """``KEY: A there, B here`` for the first key (dotted path, list positions as numbers) whose
-    value differs between two JSON-like trees; None when they are equal."""
-    if isinstance(saved, dict) and isinstance(current, dict):
-        for k in list(saved) + [k for k in current if k not in saved]:
-            sub = f"{key}.{k}" if key else str(k)
-            if k not in current:
-                return f"{sub}: {saved[k]!r} in the checkpoint, not set here"
-            if k not in saved:
-                return f"{sub}: not set in the checkpoint, {current[k]!r} here"
-            d = first_difference(saved[k], current[k], sub)
-            if d:
-                return d
-        return None
-    if isinstance(saved, (list, tuple)) and isinstance(current, (list, tuple)) and len(saved) == len(current):
-        for i, (a, b) in enumerate(zip(saved, current)):
-            d = first_difference(a, b, f"{key}.{i}")
-            if d:
-                return d
-        return None
-    same = saved == current or (isinstance(saved, float) and isinstance(current, float)
-                                and math.isnan(saved) and math.isnan(current))
-    return None if same else f"{key}: {saved!r} in the checkpoint, {current!r} here"
 
 
 def run_scene(cfg: dict, out_dir: str, steps=None, until=None, comm=None, overwrite=False, restart=None) -> dict:
@@ -271,9 +243,6 @@ def run_scene(cfg: dict, out_dir: str, steps=None, until=None, comm=None, overwr
     snapshots and series rows written after its checkpoint. summary.json is written once every
     rank has written its final state part; otherwise it says "failed" and what failed, and every
     rank raises :class:`~pardem.io.errors.OutputError`."""
-    from pardem.io.checkpoint import StopSignal, clear_run_outputs, find_checkpoint, restore_checkpoint, \
-        write_checkpoint
-    from pardem.io.errors import OutputError, writing
     rank = comm.rank if comm is not None else 0
     size = comm.size if comm is not None else 1
     run = cfg["run"]
@@ -298,7 +267,6 @@ def run_scene(cfg: dict, out_dir: str, steps=None, until=None, comm=None, overwr
         s = cfg["simulation"]
         dt, frac = sim.set_time_step(dt=s.get("dt"), fraction=s.get("dt_fraction"))
         sim.setup()          # decomposition and ghost-layer checks happen here, before any step
-    from pardem.check import dt_warning
     warnings = [w for w in [dt_warning(dt, frac)] if w]
     if rank == 0:
         if restart is None:          # a fresh run: nothing of an earlier run in out_dir may remain
@@ -325,7 +293,6 @@ def run_scene(cfg: dict, out_dir: str, steps=None, until=None, comm=None, overwr
     snap_every = out.get("snapshot_interval", 0)
     writer = None
     if snap_every:
-        from pardem.io.snapshot import SnapshotWriter, sim_series
         resumed = restart is not None and os.path.exists(os.path.join(out_dir, "output.h5"))
         writer = SnapshotWriter(os.path.join(out_dir, "output.h5"), sim, contacts=out.get("contacts", False),
                                 mode="a" if resumed else "w", truncate_after=sim.step_count if resumed else None)
@@ -385,7 +352,6 @@ def run_scene(cfg: dict, out_dir: str, steps=None, until=None, comm=None, overwr
             print(f"pardem: error: {message}", file=sys.stderr)
     finally:
         stop.restore()
-    from pardem.measure import coordination_number, kinetic_energy, max_over_mean
     work = sim.domain.work_per_rank(sim)
     summary = {
         "status": status, "message": message, "steps": sim.step_count, "simulated_time_s": sim.time,
@@ -437,7 +403,6 @@ def write_state_parts(sim, directory: str):
     one write carries the same ``write_id``; parts of an earlier write on more ranks are
     removed once all parts are written. A rank that cannot write its part makes every rank
     raise :class:`~pardem.io.errors.OutputError` (collective) naming it."""
-    from pardem.io.errors import OutputError, describe_os_error
     dom = sim.domain
     write_id = dom.allgather(uuid.uuid4().hex)[0]            # rank 0's, on every rank
     path = os.path.join(directory, f"rank{dom.rank}.npz")

@@ -27,6 +27,7 @@ from pardem.contact.laws import (contact_beyond, contact_mu, contact_mu_roll, co
                                  contact_stored_energy, contact_tangential_damping, selector)
 from pardem.exact_sum import expansion_add
 from pardem.walls.geometry import wall_candidate, wall_overlap
+from pardem.walls.mesh import MAX_PATCHES, mesh_patch_contacts, patch_scratch
 
 HIST_FT = 0
 HIST_STATE = 3
@@ -350,6 +351,72 @@ def build_wall_list(n_owned_elem, elem_pos, elem_radius, wall_type, wall_geom, w
 
 
 @njit(cache=True)
+def wall_contact(law, i, w, h, delta, nx, ny, nz, elem_pos, elem_radius, elem_body, elem_material,
+                 body_pos, body_vel, body_omega, body_mass, body_inertia, wall_vel, wall_material,
+                 mat_row, params, hist, use_history, dt, inv_dt, force, torque, wall_partials, wall_count,
+                 wall_contacts, totals, energy):
+    """One touching particle–wall contact of element ``i`` with wall ``w`` (overlap ``delta``, m;
+    unit normal n, sphere → wall), its history at ``hist[h:h + HISTORY_COLUMNS]``: the force and
+    torque on the element's body, the force on the wall (exact expansion) and the contact count.
+    Shared by the analytic and the mesh wall loops. ``energy``: the audit's per-body accumulator
+    (the body's dissipation and the wall's work on it, f · v_wall Δt) or None. Returns δ/R."""
+    r_i = elem_radius[i]
+    xi = elem_pos[i, 0]
+    yi = elem_pos[i, 1]
+    zi = elem_pos[i, 2]
+    b = elem_body[i]
+    ci = r_i - 0.5 * delta
+    ax = xi - body_pos[b, 0] + ci * nx
+    ay = yi - body_pos[b, 1] + ci * ny
+    az = zi - body_pos[b, 2] + ci * nz
+    wx = body_omega[b, 0]
+    wy = body_omega[b, 1]
+    wz = body_omega[b, 2]
+    vrx = body_vel[b, 0] + wy * az - wz * ay - wall_vel[w, 0]
+    vry = body_vel[b, 1] + wz * ax - wx * az - wall_vel[w, 1]
+    vrz = body_vel[b, 2] + wx * ay - wy * ax - wall_vel[w, 2]
+    r = contact_row_index(law, mat_row, elem_material[i], wall_material[w])
+    sx = hist[h] if use_history else 0.0
+    sy = hist[h + 1] if use_history else 0.0
+    sz = hist[h + 2] if use_history else 0.0
+    state = hist[h + HIST_STATE] if use_history else 0.0
+    fx, fy, fz, fn, sx, sy, sz, state, e_damp, e_slide, e_plastic, e_turn = contact_force(
+        law, params, r, delta, nx, ny, nz, vrx, vry, vrz, body_mass[b], r_i, sx, sy, sz, state, use_history, dt,
+        energy is not None)
+    if use_history:
+        hist[h] = sx
+        hist[h + 1] = sy
+        hist[h + 2] = sz
+        hist[h + HIST_STATE] = state
+    rix = 0.0
+    riy = 0.0
+    riz = 0.0
+    mu_r = contact_mu_roll(law, params, r)
+    if mu_r > 0.0:
+        rix, riy, riz, _tjx, _tjy, _tjz = rolling_torques(mu_r, abs(fn), r_i, 0.0, body_inertia[b], 0.0,
+                                                          wx, wy, wz, inv_dt)
+    if energy is not None:
+        energy[b, E_DAMPING] += e_damp
+        energy[b, E_SLIDING] += e_slide
+        energy[b, E_PLASTIC] += e_plastic
+        energy[b, E_TURNOVER] += e_turn
+        energy[b, E_ROLLING] -= (rix * wx + riy * wy + riz * wz) * dt
+        energy[b, E_WALL_WORK] += (fx * wall_vel[w, 0] + fy * wall_vel[w, 1] + fz * wall_vel[w, 2]) * dt
+    force[b, 0] += fx
+    force[b, 1] += fy
+    force[b, 2] += fz
+    torque[b, 0] += ay * fz - az * fy + rix
+    torque[b, 1] += az * fx - ax * fz + riy
+    torque[b, 2] += ax * fy - ay * fx + riz
+    if totals:
+        wall_count[3 * w] = expansion_add(wall_partials[3 * w], wall_count[3 * w], -fx)
+        wall_count[3 * w + 1] = expansion_add(wall_partials[3 * w + 1], wall_count[3 * w + 1], -fy)
+        wall_count[3 * w + 2] = expansion_add(wall_partials[3 * w + 2], wall_count[3 * w + 2], -fz)
+    wall_contacts[w] += 1
+    return delta / r_i
+
+
+@njit(cache=True)
 def wall_forces_listed(law, list_elem, list_wall, n_list, elem_pos, elem_radius, elem_body, elem_material,
                        body_pos, body_vel, body_omega, body_mass, body_inertia,
                        wall_type, wall_geom, wall_shift, wall_vel, wall_active, wall_material,
@@ -359,14 +426,14 @@ def wall_forces_listed(law, list_elem, list_wall, n_list, elem_pos, elem_radius,
     candidates of :func:`build_wall_list` (R* = R_i, m* = m_i, no rolling torque on the wall).
 
     ``law``: the law selector (:func:`wall_law`). ``wall_history`` has shape (n_owned_elem,
-    n_walls, HISTORY_COLUMNS) or zero columns when no wall contact needs history. The force the
-    particles exert on wall w, component c, is accumulated exactly into the expansion
+    n_slots, HISTORY_COLUMNS) or zero columns when no wall contact needs history; analytic wall w
+    uses slot w (mesh walls' patch slots follow the walls, :func:`mesh_wall_forces_listed`). The
+    force the particles exert on wall w, component c, is accumulated exactly into the expansion
     ``wall_partials[3 w + c, :wall_count[3 w + c]]`` (pardem.exact_sum), so the total does not
     depend on the order of the terms or the number of ranks (``totals=False`` skips it; forces on
     bodies are unchanged); ``wall_contacts[w]`` counts the touching spheres. Candidates are
-    visited in list order (element, wall). ``energy``: the audit's per-body accumulator (the
-    body's dissipation and the wall's work on it, f · v_wall Δt) or None."""
-    n_wall = wall_type.shape[0]
+    visited in list order (element, wall)."""
+    n_slot = wall_history.shape[1]
     n_cols = wall_history.shape[2]
     use_history = n_cols > 0
     hist = wall_history.reshape(-1)
@@ -377,69 +444,66 @@ def wall_forces_listed(law, list_elem, list_wall, n_list, elem_pos, elem_radius,
         if not wall_active[w]:
             continue
         i = list_elem[q]
-        r_i = elem_radius[i]
-        xi = elem_pos[i, 0]
-        yi = elem_pos[i, 1]
-        zi = elem_pos[i, 2]
         delta, nx, ny, nz = wall_overlap(wall_type[w], wall_geom[w], wall_shift[w, 0], wall_shift[w, 1],
-                                         wall_shift[w, 2], xi, yi, zi, r_i)
+                                         wall_shift[w, 2], elem_pos[i, 0], elem_pos[i, 1], elem_pos[i, 2],
+                                         elem_radius[i])
         if delta <= 0.0:
             for c in range(n_cols):
                 wall_history[i, w, c] = 0.0
             continue
-        b = elem_body[i]
-        ci = r_i - 0.5 * delta
-        ax = xi - body_pos[b, 0] + ci * nx
-        ay = yi - body_pos[b, 1] + ci * ny
-        az = zi - body_pos[b, 2] + ci * nz
-        wx = body_omega[b, 0]
-        wy = body_omega[b, 1]
-        wz = body_omega[b, 2]
-        vrx = body_vel[b, 0] + wy * az - wz * ay - wall_vel[w, 0]
-        vry = body_vel[b, 1] + wz * ax - wx * az - wall_vel[w, 1]
-        vrz = body_vel[b, 2] + wx * ay - wy * ax - wall_vel[w, 2]
-        r = contact_row_index(law, mat_row, elem_material[i], wall_material[w])
-        h = (i * n_wall + w) * n_cols
-        sx = hist[h] if use_history else 0.0
-        sy = hist[h + 1] if use_history else 0.0
-        sz = hist[h + 2] if use_history else 0.0
-        state = hist[h + HIST_STATE] if use_history else 0.0
-        fx, fy, fz, fn, sx, sy, sz, state, e_damp, e_slide, e_plastic, e_turn = contact_force(
-            law, params, r, delta, nx, ny, nz, vrx, vry, vrz, body_mass[b], r_i, sx, sy, sz, state, use_history, dt,
-            energy is not None)
-        if use_history:
-            hist[h] = sx
-            hist[h + 1] = sy
-            hist[h + 2] = sz
-            hist[h + HIST_STATE] = state
-        rix = 0.0
-        riy = 0.0
-        riz = 0.0
-        mu_r = contact_mu_roll(law, params, r)
-        if mu_r > 0.0:
-            rix, riy, riz, _tjx, _tjy, _tjz = rolling_torques(mu_r, abs(fn), r_i, 0.0, body_inertia[b], 0.0,
-                                                              wx, wy, wz, inv_dt)
-        if energy is not None:
-            energy[b, E_DAMPING] += e_damp
-            energy[b, E_SLIDING] += e_slide
-            energy[b, E_PLASTIC] += e_plastic
-            energy[b, E_TURNOVER] += e_turn
-            energy[b, E_ROLLING] -= (rix * wx + riy * wy + riz * wz) * dt
-            energy[b, E_WALL_WORK] += (fx * wall_vel[w, 0] + fy * wall_vel[w, 1] + fz * wall_vel[w, 2]) * dt
-        force[b, 0] += fx
-        force[b, 1] += fy
-        force[b, 2] += fz
-        torque[b, 0] += ay * fz - az * fy + rix
-        torque[b, 1] += az * fx - ax * fz + riy
-        torque[b, 2] += ax * fy - ay * fx + riz
-        if totals:
-            wall_count[3 * w] = expansion_add(wall_partials[3 * w], wall_count[3 * w], -fx)
-            wall_count[3 * w + 1] = expansion_add(wall_partials[3 * w + 1], wall_count[3 * w + 1], -fy)
-            wall_count[3 * w + 2] = expansion_add(wall_partials[3 * w + 2], wall_count[3 * w + 2], -fz)
-        wall_contacts[w] += 1
-        ratio = delta / r_i
+        ratio = wall_contact(law, i, w, (i * n_slot + w) * n_cols, delta, nx, ny, nz, elem_pos, elem_radius,
+                             elem_body, elem_material, body_pos, body_vel, body_omega, body_mass, body_inertia,
+                             wall_vel, wall_material, mat_row, params, hist, use_history, dt, inv_dt, force,
+                             torque, wall_partials, wall_count, wall_contacts, totals, energy)
         if ratio > max_ratio:
             max_ratio = ratio
+    stats[STAT_MAX_OVERLAP_RATIO] = max_ratio
+
+
+@njit(cache=True)
+def mesh_wall_forces_listed(law, w, slot0, cand_elem, cand_start, cand_tris, n_cand,
+                            vertices, triangles, tri_patch, vertex_patch_start, vertex_patches, n_patches,
+                            elem_pos, elem_radius, elem_body, elem_material,
+                            body_pos, body_vel, body_omega, body_mass, body_inertia,
+                            wall_shift, wall_vel, wall_material, mat_row, params, wall_history, dt,
+                            force, torque, wall_partials, wall_count, wall_contacts, stats, totals=True,
+                            energy=None):
+    """Accumulate the contact forces of mesh wall ``w`` on the first ``n_cand`` sphere candidates of
+    :func:`pardem.walls.mesh.mesh_candidates`: per sphere, one contact per touched patch
+    (:func:`pardem.walls.mesh.mesh_patch_contacts`), in patch order, each through
+    :func:`wall_contact` as an analytic wall's contact. Patch p's history is slot ``slot0 + p`` of
+    ``wall_history``; the slots of patches a candidate does not touch are zeroed (apart)."""
+    n_slot = wall_history.shape[1]
+    n_cols = wall_history.shape[2]
+    use_history = n_cols > 0
+    hist = wall_history.reshape(-1)
+    max_ratio = stats[STAT_MAX_OVERLAP_RATIO]
+    inv_dt = 1.0 / dt
+    out_patch = np.empty(MAX_PATCHES, np.int64)
+    out_delta = np.empty(MAX_PATCHES, np.float64)
+    out_normal = np.empty((MAX_PATCHES, 3), np.float64)
+    lp, ld2, lq, lt, lf = patch_scratch()
+    for k in range(n_cand):
+        i = cand_elem[k]
+        nc = mesh_patch_contacts(elem_pos[i, 0] - wall_shift[w, 0], elem_pos[i, 1] - wall_shift[w, 1],
+                                 elem_pos[i, 2] - wall_shift[w, 2], elem_radius[i],
+                                 cand_tris[cand_start[k]:cand_start[k + 1]], vertices, triangles, tri_patch,
+                                 vertex_patch_start, vertex_patches, out_patch, out_delta, out_normal,
+                                 lp, ld2, lq, lt, lf)
+        c = 0
+        for p in range(n_patches):
+            if c < nc and out_patch[c] == p:
+                ratio = wall_contact(law, i, w, (i * n_slot + slot0 + p) * n_cols, out_delta[c], out_normal[c, 0],
+                                     out_normal[c, 1], out_normal[c, 2], elem_pos, elem_radius, elem_body,
+                                     elem_material, body_pos, body_vel, body_omega, body_mass, body_inertia,
+                                     wall_vel, wall_material, mat_row, params, hist, use_history, dt, inv_dt,
+                                     force, torque, wall_partials, wall_count, wall_contacts, totals, energy)
+                if ratio > max_ratio:
+                    max_ratio = ratio
+                c += 1
+            else:
+                for col in range(n_cols):
+                    wall_history[i, slot0 + p, col] = 0.0
     stats[STAT_MAX_OVERLAP_RATIO] = max_ratio
 
 

@@ -23,7 +23,10 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable
 
+from pardem.config import ConfigError
 from pardem.engine import InstabilityError
+from pardem.io.checkpoint import (CheckpointError, find_checkpoint, latest_checkpoint, read_checkpoint,
+                                  restore_checkpoint, write_checkpoint)
 
 
 @dataclass
@@ -175,7 +178,6 @@ class ProtocolRun:
     # ------------------------------------------------------------ checkpoints
     def restore(self, path: str, option: str = "--restart") -> dict:
         """Continue from a checkpoint of this protocol part (collective); returns its manifest."""
-        from pardem.io.checkpoint import CheckpointError, latest_checkpoint, read_checkpoint, restore_checkpoint
         ck = latest_checkpoint(path)
         loaded = read_checkpoint(ck)
         saved = loaded[1].get("protocol")
@@ -193,7 +195,6 @@ class ProtocolRun:
         return manifest
 
     def _write(self, k: int, stage: Stage, counters: dict) -> str:
-        from pardem.io.checkpoint import write_checkpoint
         protocol = {"name": self.name, "params": self.params, "state": self.state, "results": self.results,
                     "series": self.recorder.rows, "stage": {"index": k, "name": stage.name, **counters},
                     "wall_time_s": self.elapsed()}
@@ -240,7 +241,6 @@ class ProtocolRun:
         """Run one stage until its condition holds or its time budget is spent (see the class docstring).
 
         ``describe``: the progress-line text of a measurement (default: the run's)."""
-        from pardem.io.checkpoint import CheckpointError
         sim, ctx = self.sim, self.ctx
         describe = describe or self.describe
         k = self._index
@@ -305,7 +305,6 @@ class ProtocolRun:
 
 def check_restart_dir(restart: str, out_dir: str):
     """A protocol run continues in its own directory: ``--restart`` names ``--out`` (or a path inside it)."""
-    from pardem.config import ConfigError
     r, o = os.path.realpath(restart), os.path.realpath(out_dir)
     if r != o and not r.startswith(o + os.sep):
         raise ConfigError(f"--restart {restart}: a protocol run continues in its own directory; "
@@ -316,7 +315,6 @@ def part_checkpoint(part_dir: str, restart) -> str | None:
     """The checkpoint a protocol part in ``part_dir`` continues from on ``--restart``: ``restart``
     itself when it names one of the part's checkpoints (an older one, when the newest is damaged),
     else the part's newest; None without ``restart`` or when the part has none."""
-    from pardem.io.checkpoint import find_checkpoint
     if restart is None:
         return None
     r = os.path.realpath(restart)
