@@ -16,7 +16,9 @@ Layout (units SI; see README "Scene files")::
     [[contacts]]  materials = [A, B], model = linear | hertz_mindlin | eepa, + model keys
     [species.NAME]  shape = sphere | paired | clump, radius | diameter | spheres, material,
                     radius_distribution
-    [[walls]]     name, type = plane | cylinder | cone, material, geometry keys, motion
+    [[walls]]     name, type = plane | cylinder | cone | mesh, material, geometry keys, motion;
+                  a mesh: file (STL, relative to the scene file), scale, rotate (deg about x, y, z),
+                  translate (m), crease_angle_deg (patch split, pardem.walls.mesh)
     [[bodies]]    species, positions, velocities   (explicit placement)
     [[insert]]    species, count | solid_volume, region, batch, batch_interval, velocity
     [run]         steps | until, log_interval
@@ -31,6 +33,7 @@ from __future__ import annotations
 import copy
 import hashlib
 import math
+import os
 import tomllib
 from typing import Any
 
@@ -39,16 +42,15 @@ import numpy as np
 from pardem import scaling
 from pardem.contact.laws import BY_NAME as CONTACT_LAWS
 from pardem.contact.laws.base import REQUIRED as _LAW_REQUIRED
-from pardem.energy import DEFAULT_THRESHOLD as ENERGY_AUDIT_THRESHOLD
 from pardem.particles.shapes import paired_sphere_template, sphere_template
 from pardem.schema import REQ, ConfigError, _check_table, _positive  # noqa: F401 (ConfigError: the error of every config check)
+from pardem.walls.mesh import MeshError, load_mesh
 
 
 
 SIMULATION = {"gravity": ("vec3", [0.0, 0.0, -9.81]), "dt": ("num", None), "dt_fraction": ("num", None),
               "skin": ("num", None), "seed": ("int", 0), "max_overlap_fraction": ("num", 0.5),
-              "allow_initial_overlap": ("bool", False), "energy_audit": ("bool", True),
-              "energy_audit_threshold": ("num", ENERGY_AUDIT_THRESHOLD)}
+              "allow_initial_overlap": ("bool", False)}
 DOMAIN = {"lo": ("vec3", REQ), "hi": ("vec3", REQ), "periodic": ("bool3", [False, False, False])}
 MATERIAL = {"density": ("num", REQ), "youngs_modulus": ("num", None), "poisson_ratio": ("num", 0.25),
             "shear_modulus": ("num", None)}
@@ -65,7 +67,13 @@ MOTION = {"kind": ("str", "fixed"), "velocity": ("vec3", [0.0, 0.0, 0.0]), "targ
 WALL = {"name": ("str", REQ), "type": ("str", REQ), "material": ("str", REQ), "point": ("vec3", [0.0, 0.0, 0.0]),
         "normal": ("vec3", [0.0, 0.0, 1.0]), "axis": ("vec3", [0.0, 0.0, 1.0]), "radius": ("num", None),
         "half_angle_deg": ("num", None), "h_range": ("range", None), "disk_radius": ("num", 0.0),
-        "hole_radius": ("num", 0.0), "motion": ("table", None), "active": ("bool", True)}
+        "hole_radius": ("num", 0.0), "motion": ("table", None), "active": ("bool", True),
+        "file": ("str", None), "scale": ("num", None), "rotate": ("vec3", None), "translate": ("vec3", None),
+        "crease_angle_deg": ("num", None)}
+#: keys of a mesh wall alone, with their defaults (filled in for mesh walls only: a resolved plane,
+#: cylinder or cone wall, and so its physics fingerprint, is what it was before meshes existed)
+MESH_WALL_DEFAULTS = {"scale": 1.0, "rotate": [0.0, 0.0, 0.0], "translate": [0.0, 0.0, 0.0],
+                      "crease_angle_deg": 20.0}
 BODIES = {"species": ("str", REQ), "positions": ("points", REQ), "velocities": ("points", None)}
 REGION = {"kind": ("str", REQ), "lo": ("vec3", None), "hi": ("vec3", None), "center": ("num2", None),
           "radius": ("num", None), "z": ("num2", None)}
@@ -187,6 +195,27 @@ def _check_bodies_inside(positions, sp: dict, domain: dict, path: str) -> None:
                               f"axis its centre); it reaches outside on {where}")
 
 
+def _check_mesh_wall(ww: dict, path: str) -> None:
+    """Mesh keys only on mesh walls; a mesh wall's file read and checked now (pardem.walls.mesh)."""
+    keys = ("file",) + tuple(MESH_WALL_DEFAULTS)
+    if ww["type"] != "mesh":
+        for key in keys:
+            if key in ww:
+                raise ConfigError(f"{path}.{key}: only a mesh wall (type = \"mesh\") takes {key}")
+        return
+    if "file" not in ww:
+        raise ConfigError(f"{path}.file: required value missing for a mesh wall (an STL file)")
+    for key, default in MESH_WALL_DEFAULTS.items():
+        ww.setdefault(key, copy.deepcopy(default))
+    _positive(ww["scale"], f"{path}.scale")
+    if not 0.0 <= ww["crease_angle_deg"] <= 180.0:
+        raise ConfigError(f"{path}.crease_angle_deg: must lie in [0, 180] degrees, got {ww['crease_angle_deg']}")
+    try:
+        load_mesh(ww["file"], ww["scale"], ww["rotate"], ww["translate"], ww["crease_angle_deg"])
+    except MeshError as exc:
+        raise ConfigError(f"{path}.file: {exc}") from None
+
+
 def validate(raw: dict) -> dict:
     """Validate a parsed TOML scene; return the resolved configuration (defaults filled in)."""
     for key in raw:
@@ -203,7 +232,6 @@ def validate(raw: dict) -> dict:
     _positive(sim.get("dt_fraction"), "simulation.dt_fraction")
     _positive(sim.get("skin"), "simulation.skin", allow_zero=True)
     _positive(sim["max_overlap_fraction"], "simulation.max_overlap_fraction")
-    _positive(sim["energy_audit_threshold"], "simulation.energy_audit_threshold")
     if "domain" not in raw:
         raise ConfigError("domain: required table missing")
     cfg["domain"] = _check_table(raw["domain"], DOMAIN, "domain")
@@ -293,8 +321,9 @@ def validate(raw: dict) -> dict:
         names.add(ww["name"])
         if ww["material"] not in cfg["materials"]:
             raise ConfigError(f"{path}.material: unknown material '{ww['material']}'")
-        if ww["type"] not in ("plane", "cylinder", "cone"):
-            raise ConfigError(f"{path}.type: must be plane, cylinder or cone, got {ww['type']!r}")
+        if ww["type"] not in ("plane", "cylinder", "cone", "mesh"):
+            raise ConfigError(f"{path}.type: must be plane, cylinder, cone or mesh, got {ww['type']!r}")
+        _check_mesh_wall(ww, path)
         for key in ("normal", "axis"):           # directions: only their sense matters, not their length
             if math.hypot(*ww[key]) == 0.0:
                 raise ConfigError(f"{path}.{key}: must be a non-zero direction, got {ww[key]}")
@@ -423,7 +452,12 @@ def load_raw(path, overrides=None) -> dict:
         raise ConfigError(f"{path}: no such configuration file") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML ({exc})") from None
-    return apply_overrides(raw, overrides)
+    raw = apply_overrides(raw, overrides)
+    # a mesh wall's file is relative to the scene file: resolved here, so the run finds it from anywhere
+    for w in raw.get("walls", []) if isinstance(raw.get("walls"), list) else []:
+        if isinstance(w, dict) and isinstance(w.get("file"), str) and not os.path.isabs(w["file"]):
+            w["file"] = os.path.abspath(os.path.join(os.path.dirname(os.fspath(path)), w["file"]))
+    return raw
 
 
 def load(path, overrides=None) -> dict:

@@ -1,12 +1,15 @@
-"""Triangle-mesh walls from STL (issue 26): reading meshes, sphere–triangle contact at
+"""Triangle-mesh walls from STL (issue 26): reading and refusing meshes, sphere–triangle contact at
 faces, edges and vertices (one contact per patch), candidate lists, a meshed floor against the
 analytic plane, a sphere rolling across shared edges, rank invariance."""
 import math
+import struct
 
 import numpy as np
 import pytest
 from stl import mesh as stl_mesh
 
+from pardem import config
+from pardem.config import ConfigError
 from pardem.contact.models import eepa_row, linear_row
 from pardem.engine import Simulation
 from pardem.insertion import BoxRegion, insert_random
@@ -64,6 +67,69 @@ def test_transform_scale_rotate_translate(tmp_path):
     m = load_mesh(f, scale=2.0, rotate_deg=(0.0, 0.0, 90.0), translate=(1.0, 0.0, 3.0))
     got = sorted(map(tuple, np.round(m.vertices, 12)))
     assert got == sorted([(1.0, 0.0, 3.0), (1.0, 2.0, 3.0), (-1.0, 0.0, 3.0)])
+
+
+def _mesh_raw(file, **extra):
+    wall = {"name": "hopper", "type": "mesh", "material": "steel", "file": str(file)}
+    wall.update(extra)
+    return {"domain": {"lo": [0.0, 0.0, 0.0], "hi": [1.0, 1.0, 1.0]},
+            "materials": {"steel": {"density": 7800.0, "youngs_modulus": 2e8}}, "walls": [wall]}
+
+
+def _bad_files(tmp_path):
+    nan = tmp_path / "nan.stl"
+    with open(nan, "wb") as fh:                      # binary STL, one triangle with a nan vertex
+        fh.write(b"\0" * 80 + struct.pack("<I", 1) + struct.pack("<12fH", 0, 0, 1, 0, 0, 0, 1, 0, 0,
+                                                                 float("nan"), 1, 0, 0))
+    empty = tmp_path / "empty.stl"
+    empty.write_bytes(b"")
+    solid = tmp_path / "solid.stl"
+    solid.write_text("solid nothing\nendsolid nothing\n")
+    junk = tmp_path / "junk.stl"
+    junk.write_text("this is a scene description, not a triangle mesh\n" * 20)
+    flat = write_stl(tmp_path / "flat.stl", [[(0, 0, 0), (1, 0, 0), (0, 1, 0)], [(0, 0, 0), (1, 1, 1), (2, 2, 2)]])
+    return {"missing": (tmp_path / "nope.stl", "no such mesh file"),
+            "empty file": (empty, "empty file"),
+            "no triangles": (solid, "no triangles"),
+            "not stl": (junk, "not an STL file"),
+            "non-finite": (nan, "triangle 0 has a non-finite vertex"),
+            "degenerate": (flat, "triangle 1 is degenerate")}
+
+
+@pytest.mark.parametrize("case", ["missing", "empty file", "no triangles", "not stl", "non-finite", "degenerate"])
+def test_bad_mesh_refused_in_one_line(tmp_path, case):
+    path, rule = _bad_files(tmp_path)[case]
+    with pytest.raises(ConfigError) as exc:
+        config.validate(_mesh_raw(path))
+    msg = str(exc.value)
+    assert "\n" not in msg and msg.startswith("walls[0].file: ") and str(path) in msg and rule in msg, msg
+
+
+def test_mesh_keys_checked(tmp_path):
+    f = write_stl(tmp_path / "f.stl", grid_triangles(0.0, 1.0, 1))
+    with pytest.raises(ConfigError, match=r"walls\[0\].file: required value missing for a mesh wall"):
+        raw = _mesh_raw(f)
+        del raw["walls"][0]["file"]
+        config.validate(raw)
+    with pytest.raises(ConfigError, match=r"walls\[0\].scale: must be > 0"):
+        config.validate(_mesh_raw(f, scale=0.0))
+    raw = _mesh_raw(f)
+    raw["walls"][0].update(type="plane")
+    with pytest.raises(ConfigError, match=r"walls\[0\].file: only a mesh wall"):
+        config.validate(raw)
+    cfg = config.validate(_mesh_raw(f, rotate=[0, 0, 45]))
+    assert cfg["walls"][0]["scale"] == 1.0 and cfg["walls"][0]["rotate"] == [0.0, 0.0, 45.0]
+
+
+def test_mesh_file_relative_to_scene_file(tmp_path):
+    sub = tmp_path / "scene"
+    sub.mkdir()
+    write_stl(sub / "floor.stl", grid_triangles(0.0, 1.0, 1))
+    (sub / "s.toml").write_text('[domain]\nlo = [0.0, 0.0, 0.0]\nhi = [1.0, 1.0, 1.0]\n'
+                                '[materials.steel]\ndensity = 7800.0\nyoungs_modulus = 2e8\n'
+                                '[[walls]]\nname = "floor"\ntype = "mesh"\nmaterial = "steel"\nfile = "floor.stl"\n')
+    cfg = config.load(sub / "s.toml")
+    assert cfg["walls"][0]["file"] == str(sub / "floor.stl")
 
 
 # ---------------------------------------------------------------- contact geometry
