@@ -929,9 +929,10 @@ class Simulation:
         self.pair_history = None
         self.wall_history = None
         self._prepare_tables()
-        self.wall_shift[:] = scalars["wall_shift"]
-        self.wall_vel[:] = scalars["wall_vel"]
-        self.wall_force[:] = scalars["wall_force"]
+        # (n_walls, 3) each; a scene without walls has saved them as empty lists
+        self.wall_shift[:] = np.reshape(scalars["wall_shift"], (-1, 3))
+        self.wall_vel[:] = np.reshape(scalars["wall_vel"], (-1, 3))
+        self.wall_force[:] = np.reshape(scalars["wall_force"], (-1, 3))
         for k, w in enumerate(self.walls):
             w.active = bool(scalars["wall_active"][k])
             if hasattr(w.motion, "done"):

@@ -348,3 +348,74 @@ def test_jkr_rank_invariance_2_ranks():
         assert np.array_equal(a[k], b[k]), f"{k} differs between 2 ranks and 1 rank"
     assert par.contacts == ser.contacts and beyond > 20 and ser.rebuilds >= 5
     assert par.domain.halo >= 2 * 0.0005 + par.skin + par.contact_reach
+
+
+def _jkr_scene_file(path, n_side=5, r=0.0005, seed=3):
+    """A scene file of a jostled periodic JKR packing (soft: |δ_c| ≈ 5 µm, skin 2 µm), no gravity."""
+    rng = np.random.default_rng(seed)
+    spacing = 2 * r * 0.999
+    box = n_side * spacing
+    grid = (np.indices((n_side,) * 3).reshape(3, -1).T + 0.5) * spacing
+    pos = grid + rng.uniform(-0.004, 0.004, grid.shape) * r
+    vel = rng.normal(0.0, 0.3, grid.shape)
+    rows = lambda a: "[" + ", ".join("[" + ", ".join(repr(float(x)) for x in p) + "]" for p in a) + "]"  # noqa: E731
+    path.write_text(f"""
+[simulation]
+gravity = [0.0, 0.0, 0.0]
+dt_fraction = 0.1
+skin = 2e-6
+seed = 5
+allow_initial_overlap = true
+
+[domain]
+lo = [0.0, 0.0, 0.0]
+hi = [{box!r}, {box!r}, {box!r}]
+periodic = [true, true, true]
+
+[materials.powder]
+density = 2500.0
+youngs_modulus = 2e6
+poisson_ratio = 0.3
+
+[[contacts]]
+materials = ["powder", "powder"]
+model = "jkr"
+work_of_adhesion = 0.3
+restitution = 0.5
+mu = 0.4
+mu_roll = 0.002
+
+[species.grain]
+shape = "sphere"
+radius = {r!r}
+material = "powder"
+
+[[bodies]]
+species = "grain"
+positions = {rows(pos)}
+velocities = {rows(vel)}
+""")
+    return path
+
+
+def test_jkr_restart_on_two_ranks_is_bitwise(tmp_path):
+    """A JKR run checkpointed at step 300 and continued on 2 ranks ends bitwise where the
+    uninterrupted run does: the neck flags travel in the checkpoint's pair history, and the restart's
+    first pair list (twice the skin) still reaches the necks."""
+    import mpi_helper as mh
+    from pardem.scene import read_state
+    scene = str(_jkr_scene_file(tmp_path / "jkr.toml"))
+    cli = [sys.executable, "-m", "pardem.cli", "run", scene, "--set", "output.checkpoint_interval=300"]
+
+    def run(*args, ranks=1):
+        cmd = (mh.mpirun_cmd(ranks) if ranks > 1 else []) + cli + list(args)
+        r = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=mh.mpi_env(), cwd=ROOT)
+        assert r.returncode == 0, r.stderr
+    run("--out", str(tmp_path / "A"), "--steps", "600")
+    run("--out", str(tmp_path / "B"), "--steps", "450")
+    run("--out", str(tmp_path / "C"), "--restart", str(tmp_path / "B" / "checkpoints" / "step0000000300"),
+        "--steps", "600", ranks=2)
+    a, b = read_state(str(tmp_path / "A")), read_state(str(tmp_path / "C"))
+    assert len(a["contact_i"]) > 50 and (a["contact_history"][:, 3] == 1.0).all()     # every contact a neck
+    for k in a:
+        assert np.array_equal(a[k], b[k]), f"{k} differs"
