@@ -219,7 +219,8 @@ def _args_curve(p):
                                                   "(linear, hertz_mindlin, eepa, ...)")
     p.add_argument("params", nargs="*", metavar="KEY=VALUE",
                    help="law parameters (its curve keys): eepa k1 k2 f0 kadh n [chi] [mu]; linear kn [mu]; "
-                        "hertz_mindlin E_star G_star r_eff [mu]")
+                        "hertz_mindlin E_star G_star r_eff [mu]; jkr, dmt E_star G_star work_of_adhesion [r_eff] "
+                        "[mu]; linear_plastic k1 k2 [kc] [phi_f] [mu]")
     p.add_argument("--path", required=True, help="comma-separated overlap waypoints (m)")
     p.add_argument("--points", type=int, default=200, help="samples per path segment")
     p.add_argument("--out", required=True, help="CSV output: overlap,force,friction_limit,branch")
