@@ -885,6 +885,7 @@ class Simulation:
             "stats": self._stats.tolist(), "ke_ref": getattr(self, "_ke_ref", None),
             "rng": self.rng.bit_generator.state, "wall_time_s": self.wall_time_s,
             "energy_audit": self.energy_audit.state() if self.energy_audit is not None else None,
+            "mesh_digest": {w.name: w.mesh.digest() for w in self.walls if w.kind == "mesh"},
         }
         return arrays, scalars
 
@@ -938,6 +939,11 @@ class Simulation:
             if hasattr(w.motion, "done"):
                 w.motion.done = bool(scalars["wall_motion_done"][k])
         self.wall_active = np.array(scalars["wall_active"], dtype=np.bool_)
+        for w in self.walls:         # the mesh pose is the wall's shift; its triangles must be the run's
+            saved = scalars.get("mesh_digest", {}).get(w.name)
+            if w.kind == "mesh" and saved is not None and saved != w.mesh.digest():
+                raise SceneError(f"wall '{w.name}': the mesh of {w.mesh.file} (after scale, rotate, translate) "
+                                 f"is not the one the checkpoint was run with")
         self.domain.configure(self, self.ghost_layer())
         keep = self.domain.owns(self.wrapped(self.body_pos))
         keep_e = keep[self.elem_body]

@@ -11,7 +11,7 @@ from stl import mesh as stl_mesh
 from pardem import config
 from pardem.config import ConfigError
 from pardem.contact.models import eepa_row, linear_row
-from pardem.engine import Simulation
+from pardem.engine import SceneError, Simulation
 from pardem.insertion import BoxRegion, insert_random
 from pardem.particles.shapes import sphere_template
 from pardem.walls.mesh import (MAX_PATCHES, _distance2_to_triangle, load_mesh, mesh_candidates,
@@ -356,3 +356,7 @@ def test_mesh_restart_continues_bitwise(tmp_path):
     for name in ("body_pos", "body_vel", "body_angmom", "wall_history", "wall_shift", "wall_force"):
         assert np.array_equal(getattr(run, name), getattr(restored, name)), name
     assert (run.wall_history[:, 2:4, 3] > 0).any()
+    other = _mesh_scene(tmp_path, 120)
+    other.walls[1].mesh.vertices[:, 2] += 1e-6                # not the lid the run had
+    with pytest.raises(SceneError, match=r"wall 'lid': the mesh of .*lid.stl .* is not the one the checkpoint"):
+        other.restore_state([arrays], scalars)

@@ -25,6 +25,7 @@ the problem (:class:`MeshError`).
 """
 from __future__ import annotations
 
+import hashlib
 import math
 import os
 from dataclasses import dataclass
@@ -166,6 +167,10 @@ class TriangleMesh:
     @property
     def n_triangles(self) -> int:
         return int(self.triangles.shape[0])
+
+    def digest(self) -> str:
+        """SHA-256 (hex) of the transformed vertices and the triangles: the mesh a checkpoint was run with."""
+        return hashlib.sha256(self.vertices.tobytes() + self.triangles.tobytes()).hexdigest()
 
     def bin(self, reach: float) -> None:
         """Bin the triangles into cubic cells of at least ``reach`` (m; the largest sphere radius
