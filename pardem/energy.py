@@ -233,3 +233,42 @@ class EnergyAudit:
         self.intervals = int(st["intervals"])
         self._max_of, self.stage_max_ratio = st["stage_max"][0], float(st["stage_max"][1])
         self.start = self.mark = None
+
+
+# ---------------------------------------------------------------------- plot
+BUDGET_TERMS = (("gravity_work_J", "work of gravity"), ("wall_work_J", "work of the walls"),
+                ("damping_J", "dissipated: dashpots"), ("sliding_J", "dissipated: sliding"),
+                ("rolling_J", "dissipated: rolling"), ("plastic_J", "dissipated: plasticity"),
+                ("residual_J", "residual (created by the integration)"))
+
+
+def plot_energy_budget(rows, stage: str, path: str, title: str = "") -> bool:
+    """Energy budget of one stage (PNG): each balance term summed from the stage's first series row
+    (``energy_*`` columns, J) against time, with the change of kinetic and spring energy. Rows are
+    dicts of numbers or of strings (a CSV). Returns False (nothing drawn) without audit columns."""
+    sel = [r for r in rows if r.get("stage") == stage and r.get("energy_turnover_J") not in (None, "")]
+    if len(sel) < 2:
+        return False
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    def col(key):
+        v = np.array([float(r[key]) for r in sel])
+        return v - v[0]
+    t = col("time")
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    for key, label in BUDGET_TERMS:
+        ax.plot(t, col(f"energy_{key}"), "--" if key == "residual_J" else "-", lw=1.2, label=label)
+    ax.plot(t, col("energy_kinetic_J") + col("energy_shadow_J"), ":", color="k", label="Δ kinetic energy")
+    ax.plot(t, col("energy_spring_normal_J") + col("energy_spring_tangential_J"), ":", color="0.5",
+            label="Δ spring energy")
+    ax.axhline(0.0, color="k", lw=0.5)
+    ax.set_xlabel("time since the stage began (s)")
+    ax.set_ylabel("energy (J)")
+    ax.set_title(title or f"Energy budget of stage '{stage}'")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return True

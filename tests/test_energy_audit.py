@@ -177,3 +177,18 @@ def test_pardem_run_stops_with_one_line_and_its_own_exit_status(tmp_path, capsys
                 "--set", "run.steps=400"] + sets[:4])
     assert off == 0
     assert json.loads((tmp_path / "off" / "summary.json").read_text())["energy_audit"] is None
+
+
+def test_energy_budget_plot_of_a_stage(tmp_path):
+    """Series rows carry the audit's terms; the budget plot of a stage draws them (and draws nothing
+    for a stage without them)."""
+    from pardem.energy import plot_energy_budget
+    sim = compaction(True)
+    rows = []
+    for _ in range(4):
+        sim.run(steps=200, callback_interval=200)
+        rows.append({"time": sim.time, "stage": "press", **sim.energy_audit.series_terms()})
+    assert rows[-1]["energy_damping_J"] > rows[0]["energy_damping_J"] >= 0.0
+    assert plot_energy_budget(rows, "press", str(tmp_path / "budget.png"))
+    assert (tmp_path / "budget.png").stat().st_size > 1000
+    assert not plot_energy_budget(rows, "fill", str(tmp_path / "none.png"))

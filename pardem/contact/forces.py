@@ -114,9 +114,10 @@ def contact_force(law, params, r, delta, nx, ny, nz, vrx, vry, vrz, m_eff, r_eff
     state, e_damp, e_slide, e_plastic, e_turn)``: the force (N; fn the signed normal force), the
     updated history and, with ``audit`` (else zeros), the energy (J) this step dissipated by the
     normal and tangential dashpots, by sliding (the limit times the slip, the spring's trial
-    stretch beyond the limit: limit (|f_t,trial| − limit) / k_t) and by the law's state change, and the energy it turned over,
-    |f_n v_n| Δt + |f_t · v_t| Δt (docs/physics.md §7); the forces do not depend on ``audit``. The history goes in and out as scalars: an array handed
-    to this inlined code costs a reference-count call per contact."""
+    stretch beyond the limit: limit (|f_t,trial| − limit) / k_t) and by the law's state change, and
+    the energy it turned over, |f_n v_n| Δt + |f_t · v_t| Δt (docs/physics.md §3.1); the forces do
+    not depend on ``audit``. The history goes in and out as scalars: an array handed to this
+    inlined code costs a reference-count call per contact."""
     vn = vrx * nx + vry * ny + vrz * nz      # d(delta)/dt > 0 approaching
     sqrt_m = math.sqrt(m_eff)               # shared by the normal and tangential dashpots
     fn, base, k_t, state_new, _branch = contact_normal(law, params, r, delta, vn, m_eff, sqrt_m, r_eff, state)
@@ -187,6 +188,8 @@ def pair_forces(law, pair_i, pair_j, pair_shift, n_pairs, box_len, n_owned_elem,
     inv_dt = 1.0 / dt
     max_ratio = stats[STAT_MAX_OVERLAP_RATIO]
     n_contacts = stats[STAT_CONTACTS]
+    e_body = -1                     # the body whose dissipation ed, es, er, ep, et hold (audit)
+    ed = es = er = ep = et = 0.0
     for k in range(n_pairs):
         i = pair_i[k]
         j = pair_j[k]
@@ -276,13 +279,19 @@ def pair_forces(law, pair_i, pair_j, pair_shift, n_pairs, box_len, n_owned_elem,
                                                            inv_dt)
         if energy is not None:
             if i < n_owned_elem:
-                energy[bi, E_DAMPING] += e_damp
-                energy[bi, E_SLIDING] += e_slide
-                energy[bi, E_PLASTIC] += e_plastic
-                energy[bi, E_TURNOVER] += e_turn
+                # the pairs of one body's elements are consecutive (gid order): sum them in registers,
+                # store when the body changes (the same grouping on every rank)
+                if bi != e_body:
+                    if e_body >= 0:
+                        _store_energy(energy, e_body, ed, es, er, ep, et)
+                    e_body = bi
+                    ed = es = er = ep = et = 0.0
+                ed += e_damp
+                es += e_slide
+                ep += e_plastic
+                et += e_turn
                 if mu_r > 0.0:      # minus the power of the rolling torques on both bodies
-                    energy[bi, E_ROLLING] -= (rix * wix + riy * wiy + riz * wiz + rjx * wjx + rjy * wjy
-                                              + rjz * wjz) * dt
+                    er -= (rix * wix + riy * wiy + riz * wiz + rjx * wjx + rjy * wjy + rjz * wjz) * dt
         force[bi, 0] += fx
         force[bi, 1] += fy
         force[bi, 2] += fz
@@ -304,6 +313,19 @@ def pair_forces(law, pair_i, pair_j, pair_shift, n_pairs, box_len, n_owned_elem,
             n_contacts += 1.0
     stats[STAT_MAX_OVERLAP_RATIO] = max_ratio
     stats[STAT_CONTACTS] = n_contacts
+    if energy is not None:
+        if e_body >= 0:
+            _store_energy(energy, e_body, ed, es, er, ep, et)
+
+
+@njit(cache=True, inline="always")
+def _store_energy(energy, b, damping, sliding, rolling, plastic, turnover):
+    """Add one body's dissipation and turnover of this step to the audit's accumulator."""
+    energy[b, E_DAMPING] += damping
+    energy[b, E_SLIDING] += sliding
+    energy[b, E_ROLLING] += rolling
+    energy[b, E_PLASTIC] += plastic
+    energy[b, E_TURNOVER] += turnover
 
 
 def pair_law(params, row_indices, hoist=True):

@@ -6,6 +6,7 @@ import os
 
 import numpy as np
 
+from pardem.energy import plot_energy_budget
 from pardem.protocols.flowability import FLOW_CLASSES
 
 
@@ -69,6 +70,14 @@ def plot_all(base, dirs, levels, measured=None):
             p = os.path.join(d, name, "series.csv")
             if name.startswith("level_") and os.path.exists(p):
                 series[int(name.split("_")[1])] = _read_csv(p)
+
+    # the energy audit's budget of the confined loading and of the first level's unconfined stage
+    if loading:
+        plot_energy_budget(loading, loading[0]["stage"], os.path.join(pdir, "energy_budget_confined.png"),
+                           "Energy budget of the confined loading")
+    for k, rows in sorted(series.items())[:1]:
+        plot_energy_budget(rows, "unconfined", os.path.join(pdir, "energy_budget_unconfined.png"),
+                           f"Energy budget of the unconfined compression, level {k}")
 
     fig, ax = plt.subplots(figsize=(6, 4.2))
     if loading:

@@ -156,7 +156,7 @@ def _plastic_overlap(c, state):
 def normal_dissipation(c, delta, ddelta, vn, m_eff, sqrt_m, r_eff, state_old, state_new):
     """(dashpot, plastic) energy (J) dissipated over a step in which δ grew by ``ddelta`` = v_n Δt (m)
     and the state went from ``state_old`` to ``state_new``: β v_n Δδ and k2 (δ − δ_p) Δ(δ_p^n) at the
-    step's midpoint (docs/physics.md §energy audit: the spring energy of :func:`stored_energy`
+    step's midpoint (docs/physics.md §3.1: the spring energy of :func:`stored_energy`
     changes by f_n dδ − k2 (δ − δ_p) d(δ_p^n), so the second term is what plastic flow dissipates;
     exact for n = 1 along a straight step)."""
     damping = normal_dashpot(c, delta, sqrt_m, r_eff) * vn * ddelta
