@@ -51,7 +51,8 @@ def _strip(x):
     load report covers the part of a run since its last start)."""
     if isinstance(x, dict):
         return {k: _strip(v) for k, v in x.items()
-                if k not in ("wall_time", "wall_time_s", "checkpoint", "load_balance")}
+                if k not in ("wall_time", "wall_time_s", "wall_time_this_invocation_s", "checkpoint",
+                             "load_balance")}
     if isinstance(x, list):
         return [_strip(v) for v in x]
     return x
@@ -94,6 +95,13 @@ def test_uniaxial_interrupted_twice_continues_bitwise(tmp_path, capsys, signal_a
     for f in ("loading_series.csv", "level_0/series.csv"):
         assert (b / f).read_text() == (a / f).read_text(), f
     assert _json(a / "level_0/result.json")["sigma_u_kPa"] > 0
+    # the summary's wall time is the whole run's, the invocations before each restart included
+    from pardem.protocols.uniaxial import run_wall_time
+    s = json.loads((b / "summary.json").read_text())
+    parts = json.loads((b / "fill.json").read_text())["wall_time_s"], \
+        json.loads((b / "level_0/result.json").read_text())["wall_time_s"]
+    assert s["wall_time_s"] == run_wall_time(parts[0], [parts[1]], 1, True)
+    assert s["wall_time_s"] > s["wall_time_this_invocation_s"] > 0
 
 
 def test_silo_interrupted_in_fill_and_discharge_continues_bitwise(tmp_path, capsys, signal_after):

@@ -199,3 +199,11 @@ def test_measured_overlay_and_bad_measured_files(tiny_run, tmp_path):
     raw["uniaxial"]["measured_data"] = str(bad_col)
     with pytest.raises(ConfigError, match=r"uniaxial.measured_data: .* has no column"):
         expand(raw)
+
+
+def test_run_wall_time_follows_the_level_schedule():
+    from pardem.protocols.uniaxial import run_wall_time
+    # 2 ranks, 5 levels: ranks 0 and 1 run levels (0, 2) and (1, 3) side by side, then level 4 on both
+    assert run_wall_time(10.0, [1.0, 2.0, 3.0, 4.0, 5.0], 2, True) == 10.0 + max(1 + 3, 2 + 4) + 5
+    assert run_wall_time(10.0, [1.0, 2.0, 3.0, 4.0, 5.0], 2, False) == 25.0
+    assert run_wall_time(10.0, [1.0, None], 1, True) == 11.0        # a level of older code: no time recorded

@@ -486,6 +486,7 @@ def run_level(cfg, uni, comm, out_dir: str, level: dict, progress: StageProgress
         "coordination_drop_after_peak": peak.get("Z", float("nan")) - end["Z"],
         "max_inertial_number_unconfined": _warn_inertial(recorder, "unconfined", sim.domain.rank),
         "ranks": sim.domain.size,           # of this level's group (levels side by side: level_schedule)
+        "wall_time_s": P.elapsed(),          # this level's part, the invocations before a restart included
         "stages": [r.__dict__ for r in results],
         "messages": [r.message for r in results if r.message],
     }
@@ -652,8 +653,11 @@ def run_uniaxial(raw: dict, out_dir: str, comm=None, level=None, fill_only=False
     out = collect([out_dir], plot=(rank == 0), measured=uni.get("measured_data")) if rank == 0 else {}
     if comm is not None and size > 1:
         out = comm.bcast(out, root=0)          # every rank returns the same summary (and exit status)
+    levels_done = sorted(out.get("levels", []), key=lambda r: r["level"])
     summary = {"flow_function": out.get("flow_function", []), "fill_porosity": fill["fill_porosity"],
-               "wall_time_s": time.perf_counter() - t0, "ranks": size, "bodies": fill["bodies"],
+               "wall_time_s": run_wall_time(fill["wall_time_s"], [r.get("wall_time_s") for r in levels_done],
+                                            size, uni["parallel_levels"]),
+               "wall_time_this_invocation_s": time.perf_counter() - t0, "ranks": size, "bodies": fill["bodies"],
                "missing_levels": out.get("missing_levels", []), "levels": out.get("levels", []),
                "dt_s": fill["dt_s"], "dt_fraction_of_tc": fill["dt_fraction_of_tc"],
                "fill_stages": fill["stages"]}
@@ -684,6 +688,18 @@ def level_schedule(n_levels: int, size: int, parallel: bool = True) -> list[list
     if rest:
         phases.append([([q for q in everyone if q * rest // size == g], [whole + g]) for g in range(rest)])
     return phases
+
+
+def run_wall_time(fill_wall_s: float, level_walls_s: list, size: int, parallel: bool) -> float:
+    """Wall time (s) of a whole uniaxial run as its parts ran: the fill, then each phase of
+    :func:`level_schedule` as long as its slowest group (a group runs its levels one after the
+    other). Each part's time includes the invocations before a restart (its checkpoints carry it),
+    not the work an interruption lost after the last checkpoint. ``level_walls_s`` in level order;
+    a level without a recorded time (a result of older code) counts 0."""
+    total = float(fill_wall_s)
+    for phase in level_schedule(len(level_walls_s), size, parallel):
+        total += max(sum(float(level_walls_s[i] or 0.0) for i in positions) for _, positions in phase)
+    return total
 
 
 def _run_levels(cfg, uni, comm, out_dir, todo, progress, stop, restart, parallel):
