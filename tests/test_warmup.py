@@ -4,6 +4,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 from numba import njit
 
 import mpi_helper as mh
@@ -64,6 +65,7 @@ def test_demo_on_two_ranks_compiles_nothing_after_the_warmup(tmp_path):
     may be compiled. The warm-up ran it with 60 bodies, so this also checks that the body count
     does not change what is compiled."""
     env = mh.mpi_env()
+    sources = warmup.source_stamps()
     if not warmup.is_warm((1, 2)):       # `make setup` warmed the cache, unless a source changed since
         for launch in ([], mh.mpirun_cmd(2)):
             done = subprocess.run([*launch, *PARDEM, "warmup", "--if-needed"], capture_output=True, text=True,
@@ -74,6 +76,8 @@ def test_demo_on_two_ranks_compiles_nothing_after_the_warmup(tmp_path):
     for s in warmup.DEMO_SETS:
         cmd += ["--set", s]
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env, cwd=ROOT)
+    if warmup.source_stamps() != sources:      # edited meanwhile (a shared working tree): another cache
+        pytest.skip("a pardem source changed during the test; its kernels were compiled afresh")
     rows = [json.loads(line.split(" ", 1)[1]) for line in res.stdout.splitlines() if line.startswith("COMPILED ")]
     assert len(rows) == 2, res.stdout[-3000:] + res.stderr[-3000:]
     for r in rows:
