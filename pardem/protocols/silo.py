@@ -35,6 +35,7 @@ import numpy as np
 
 from pardem import scaling
 from pardem.config import ConfigError, _check_table, _positive, validate
+from pardem.energy import plot_energy_budget
 from pardem.io.checkpoint import CheckpointError, StopSignal, clear_run_outputs
 from pardem.io.snapshot import SnapshotWriter
 from pardem.measure import SettleMonitor, kinetic_energy, max_over_mean
@@ -220,6 +221,8 @@ def run_silo(raw: dict, out_dir: str, comm=None, overwrite=False, restart=None) 
     finally:
         stop.restore()
     summary["wall_time_s"] = P.elapsed()
+    if sim.energy_audit is not None:
+        summary["energy_audit"] = sim.energy_audit.summary()
     if rank == 0:
         ensure_dir(out_dir)
         recorder.write_csv(os.path.join(out_dir, "series.csv"))
@@ -228,6 +231,8 @@ def run_silo(raw: dict, out_dir: str, comm=None, overwrite=False, restart=None) 
         times, masses = summary["discharge_curve"]["time_s"], summary["discharge_curve"]["mass_kg"]
         _plot(out_dir, times, masses, summary["flow_rate_kg_s"], summary["beverloo_kg_s"], summary["arched"])
         plot_slices(out_dir, P.frames, silo)
+        plot_energy_budget(recorder.rows, "discharge", os.path.join(out_dir, "energy_budget_discharge.png"),
+                           "Energy budget of the discharge")
         print(f"pardem: silo: W = {summary['flow_rate_kg_s']:.4g} kg/s, Beverloo {summary['beverloo_kg_s']:.4g} "
               f"kg/s, {'ARCHED' if summary['arched'] else 'discharging'}; results in {out_dir}")
     return summary
