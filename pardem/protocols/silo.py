@@ -231,7 +231,7 @@ def run_silo(raw: dict, out_dir: str, comm=None, overwrite=False, restart=None) 
         times, masses = summary["discharge_curve"]["time_s"], summary["discharge_curve"]["mass_kg"]
         _plot(out_dir, times, masses, summary["flow_rate_kg_s"], summary["beverloo_kg_s"], summary["arched"])
         plot_slices(out_dir, P.frames, silo)
-        plot_energy_budget(recorder.rows, "discharge", os.path.join(out_dir, "energy_budget_discharge.png"),
+        plot_energy_budget(recorder.rows, "discharge", os.path.join(out_dir, "plots", "energy_budget_discharge.png"),
                            "Energy budget of the discharge")
         print(f"pardem: silo: W = {summary['flow_rate_kg_s']:.4g} kg/s, Beverloo {summary['beverloo_kg_s']:.4g} "
               f"kg/s, {'ARCHED' if summary['arched'] else 'discharging'}; results in {out_dir}")
