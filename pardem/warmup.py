@@ -13,7 +13,7 @@ both consolidation levels, the example rainfall scene, and the silo with a flat 
 hopper and cohesive paired spheres. A kernel's argument types do not depend on the body count or
 the stage lengths. They do not depend on the rank count either, except that several ranks use five
 kernels one rank never calls (ghost packing and the exact-sum reduction tree); these are the same
-for every scene. Hence the warm-up runs everything on one rank, then the demo alone on two
+for every scene. Hence the warm-up runs everything on one rank, then the demo's fill alone on two
 (``scripts/setup.sh`` runs ``pardem warmup --if-needed`` on 1 and on 2 ranks; running all on two
 ranks from the start would compile every kernel on both ranks at once). :class:`CompileLog`
 records what was compiled (what ``tests/test_warmup.py`` checks), and each warm-up writes
@@ -49,7 +49,9 @@ WARMUP_RUNS = (
     ("hopper silo", "experiments/silo/hopper.toml", _SILO_SETS, []),
     ("cohesive silo", "experiments/silo/cohesive_limestone.toml", _SILO_SETS, []),
 )
-MULTI_RANK_RUNS = ("uniaxial demo",)     # what runs on several ranks (the multi-rank kernels)
+# what runs on several ranks, with its extra options there: the demo's fill and confined loading run
+# on all ranks (its levels run side by side, one per rank, on the kernels the one-rank pass compiled)
+MULTI_RANK_RUNS = {"uniaxial demo": ["--fill-only"]}
 
 
 class CompileLog:
@@ -167,7 +169,7 @@ def warm_up(comm, pardem_main, root: str | None = None, quiet: bool = True) -> l
     try:
         for name, path, sets, extra in runs:
             argv = ["run", os.path.join(root, path), "--out", os.path.join(tmp, name.replace(" ", "_")),
-                    "--overwrite", *extra]
+                    "--overwrite", *extra, *(MULTI_RANK_RUNS[name] if comm.size > 1 else [])]
             for s in sets:
                 argv += ["--set", s]
             text = io.StringIO()
