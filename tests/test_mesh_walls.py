@@ -360,3 +360,30 @@ def test_mesh_restart_continues_bitwise(tmp_path):
     other.walls[1].mesh.vertices[:, 2] += 1e-6                # not the lid the run had
     with pytest.raises(SceneError, match=r"wall 'lid': the mesh of .*lid.stl .* is not the one the checkpoint"):
         other.restore_state([arrays], scalars)
+
+
+def test_mesh_written_to_snapshot_file_and_xdmf(tmp_path):
+    """The trough and lid meshes go to /walls/<name> once, each snapshot records the walls' shift
+    (the lid's pose), and the XDMF sidecar has one triangle grid per mesh wall."""
+    import h5py
+    import xml.etree.ElementTree as ET
+    from pardem.io.snapshot import SnapshotWriter
+    sim = _mesh_scene(tmp_path, 40)
+    sim.run(steps=20)
+    w = SnapshotWriter(tmp_path / "out.h5", sim)
+    w.write_snapshot()
+    sim.run(steps=20)
+    w.write_snapshot()
+    with h5py.File(tmp_path / "out.h5", "r") as f:
+        for k in (0, 1):
+            m = sim.walls[k].mesh
+            assert np.array_equal(f[f"walls/{sim.walls[k].name}/vertices"][()], m.vertices)
+            assert np.array_equal(f[f"walls/{sim.walls[k].name}/triangles"][()], m.triangles)
+        shift = f["snapshots/000001"].attrs["wall_shift"]
+        assert np.array_equal(shift, sim.wall_shift) and shift[1, 2] < f["snapshots/000000"].attrs["wall_shift"][1, 2]
+    grids = {g.get("Name"): g for g in ET.parse(tmp_path / "out.xdmf").getroot().iter("Grid")}
+    lid = grids["wall_lid"]
+    assert lid.find("Topology").get("TopologyType") == "Triangle"
+    assert lid.find("Topology").get("NumberOfElements") == str(sim.walls[1].mesh.n_triangles)
+    assert lid.find("Geometry/DataItem").text == "out.h5:/walls/lid/vertices"
+    assert "wall_trough" in grids and "bodies" in grids

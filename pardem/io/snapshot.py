@@ -22,7 +22,10 @@ File layout (root attribute ``format_version`` = 1)
     /templates/<k>           one group per clump template k (the body "template" value):
                                     attrs name, n_spheres, volume (m³), equivalent_radius (m),
                                     extent (m); datasets offsets (k,3) m (body frame), radii (k,) m
-    /snapshots/<i:06d>       attrs: index, time (s), step, bodies, spheres, contacts, body_order
+    /walls/<name>            one group per mesh wall, in its reference pose: attrs file, n_patches;
+                                    datasets vertices (V,3) m, triangles (T,3) int64, patch (T,) int64
+    /snapshots/<i:06d>       attrs: index, time (s), step, bodies, spheres, contacts, body_order,
+                                    wall_shift (walls,3) m: each wall's translation (a mesh's pose)
         id               (N,)   int64    global body id
         position         (N,3)  float64  centre of mass (m)
         velocity         (N,3)  float64  (m/s)
@@ -394,12 +397,15 @@ class SnapshotWriter:
             self._dxpl.set_dxpl_mpio(h5fd.MPIO_COLLECTIVE if collective else h5fd.MPIO_INDEPENDENT)
         self.last_timing: dict = {}
         self.entries: list[dict] = []     # per snapshot: index, time, step, bodies, spheres, contacts
+        # mesh walls (name, vertices, triangles): written once under /walls/<name>, shown by the XDMF
+        self.meshes = [(w.name, int(w.mesh.vertices.shape[0]), w.mesh.n_triangles) for w in sim.walls
+                       if w.kind == "mesh"]
         self.last_strategy = None
         with writing(self.path):
             self._init_files(mode, sim, truncate_after)
         if truncate_after is not None and self.rank == 0 and self.xdmf_path is not None:
             with writing(self.xdmf_path):
-                write_xdmf(self.xdmf_path, os.path.basename(self.path), self.entries)
+                write_xdmf(self.xdmf_path, os.path.basename(self.path), self.entries, self.meshes)
 
     # ---------------------------------------------------------------- files
     def _open_master(self, mode):
@@ -516,12 +522,22 @@ class SnapshotWriter:
             tg.attrs["extent"] = t.extent
             tg.create_dataset("offsets", data=np.asarray(t.offsets, float))
             tg.create_dataset("radii", data=np.asarray(t.radii, float))
+        for w in sim.walls:          # a mesh wall's triangles in its reference pose (m), once per file
+            if w.kind == "mesh" and f"walls/{w.name}" not in f:
+                wg = f.create_group(f"walls/{w.name}")
+                wg.attrs["file"] = w.mesh.file
+                wg.attrs["n_patches"] = w.mesh.n_patches
+                wg.create_dataset("vertices", data=np.asarray(w.mesh.vertices, float))
+                wg.create_dataset("triangles", data=np.asarray(w.mesh.triangles, np.int64))
+                wg.create_dataset("patch", data=np.asarray(w.mesh.tri_patch, np.int64))
 
     @staticmethod
     def _snapshot_attrs(g, entry, order):
         for k in ("index", "time", "step", "bodies", "spheres", "contacts"):
             g.attrs[k] = entry[k]
         g.attrs["body_order"] = order
+        if "wall_shift" in entry:    # every wall's translation (m, walls in scene order): a mesh wall's pose
+            g.attrs["wall_shift"] = entry["wall_shift"]
 
     @staticmethod
     def _units(dset, units):
@@ -539,7 +555,9 @@ class SnapshotWriter:
         if self.contacts:
             groups.append(("contacts", CONTACT_DATASETS, contact_arrays(sim)))
         self._check_space(sum(a.nbytes for _, _, arrs in groups for a in arrs.values()))
-        entry = {"index": self.index, "time": float(sim.time), "step": int(sim.step_count)}
+        shift = getattr(sim, "wall_shift", None)          # absent before the first setup: no wall moved
+        entry = {"index": self.index, "time": float(sim.time), "step": int(sim.step_count),
+                 "wall_shift": np.zeros((len(sim.walls), 3)) if shift is None else np.array(shift, float)}
         name = f"snapshots/{self.index:06d}"
         with writing(self.part_path if self.kind == "parts" else self.path):
             if self.kind == "serial":
@@ -548,12 +566,13 @@ class SnapshotWriter:
                 self._write_mpio(name, groups, entry, sim)
             else:
                 self._write_parts(name, groups, entry, sim)
+        del entry["wall_shift"]                             # in the file only (entries: counts and times)
         self.entries.append(entry)
         self.index += 1
         if self.rank == 0 and self.xdmf_path is not None:
             t = time.perf_counter()
             with writing(self.xdmf_path):
-                write_xdmf(self.xdmf_path, os.path.basename(self.path), self.entries)
+                write_xdmf(self.xdmf_path, os.path.basename(self.path), self.entries, self.meshes)
             self.last_timing["xdmf"] = time.perf_counter() - t
         return entry["index"]
 

@@ -6,7 +6,11 @@ One Domain with up to two grids, each a Temporal collection of Uniform
 * ``bodies``: Geometry XYZ = ``/snapshots/<i>/position``; attributes radius,
   id, template (Scalar), velocity, angular_velocity, force (Vector);
 * ``clump_spheres`` (only when some snapshot has clumps): Geometry XYZ =
-  ``/snapshots/<i>/spheres/position``; attributes radius, body_id, id.
+  ``/snapshots/<i>/spheres/position``; attributes radius, body_id, id;
+
+and one static ``Triangle`` grid per mesh wall, ``wall_<name>`` (``/walls/<name>``: vertices,
+triangles, cell attribute patch), in the wall's reference pose; a translating wall's shift at each
+snapshot is the snapshot group's ``wall_shift`` attribute (ParaView: Transform filter).
 
 Heavy data stay in the HDF5 file, referenced as ``<file>.h5:/path`` relative
 to the sidecar (same directory). Snapshots with no rows are left out of that
@@ -56,10 +60,20 @@ def _grid(collection, name, h5name, base, rows, time, specs, attributes):
         _data_item(a, h5name, f"{base}/{attr}", rows, by_name[attr][1], by_name[attr][2])
 
 
-def xdmf_tree(h5name: str, entries: list) -> ET.ElementTree:
-    """The XDMF document for the snapshots ``entries`` (dicts with index, time, bodies, spheres)."""
+def xdmf_tree(h5name: str, entries: list, meshes=()) -> ET.ElementTree:
+    """The XDMF document for the snapshots ``entries`` (dicts with index, time, bodies, spheres) and
+    the mesh walls ``meshes`` ((name, vertices, triangles) counts; a static triangle grid each,
+    ``walls/<name>`` in its reference pose)."""
     root = ET.Element("Xdmf", Version="3.0")
     domain = ET.SubElement(root, "Domain")
+    for name, n_vertices, n_triangles in meshes:
+        grid = ET.SubElement(domain, "Grid", Name=f"wall_{name}", GridType="Uniform")
+        topo = ET.SubElement(grid, "Topology", TopologyType="Triangle", NumberOfElements=str(n_triangles))
+        _data_item(topo, h5name, f"/walls/{name}/triangles", n_triangles, np.int64, (3,))
+        geom = ET.SubElement(grid, "Geometry", GeometryType="XYZ")
+        _data_item(geom, h5name, f"/walls/{name}/vertices", n_vertices, np.float64, (3,))
+        patch = ET.SubElement(grid, "Attribute", Name="patch", AttributeType="Scalar", Center="Cell")
+        _data_item(patch, h5name, f"/walls/{name}/patch", n_triangles, np.int64, ())
     bodies = ET.SubElement(domain, "Grid", Name="bodies", GridType="Collection", CollectionType="Temporal")
     for e in entries:
         if e["bodies"] > 0:
@@ -78,9 +92,9 @@ def xdmf_tree(h5name: str, entries: list) -> ET.ElementTree:
     return ET.ElementTree(root)
 
 
-def write_xdmf(xdmf_path: str, h5name: str, entries: list):
+def write_xdmf(xdmf_path: str, h5name: str, entries: list, meshes=()):
     """(Re)write the sidecar atomically (temporary file, then rename)."""
-    tree = xdmf_tree(h5name, entries)
+    tree = xdmf_tree(h5name, entries, meshes)
     tmp = f"{xdmf_path}.tmp{os.getpid()}"
     try:
         with open(tmp, "wb") as fh:
