@@ -45,12 +45,14 @@ from pardem.contact.laws.base import REQUIRED as _LAW_REQUIRED
 from pardem.particles.shapes import paired_sphere_template, sphere_template
 from pardem.schema import REQ, ConfigError, _check_table, _positive  # noqa: F401 (ConfigError: the error of every config check)
 from pardem.walls.mesh import MeshError, load_mesh
+from pardem.energy import DEFAULT_THRESHOLD as ENERGY_AUDIT_THRESHOLD
 
 
 
 SIMULATION = {"gravity": ("vec3", [0.0, 0.0, -9.81]), "dt": ("num", None), "dt_fraction": ("num", None),
               "skin": ("num", None), "seed": ("int", 0), "max_overlap_fraction": ("num", 0.5),
-              "allow_initial_overlap": ("bool", False)}
+              "allow_initial_overlap": ("bool", False), "energy_audit": ("bool", True),
+              "energy_audit_threshold": ("num", ENERGY_AUDIT_THRESHOLD)}
 DOMAIN = {"lo": ("vec3", REQ), "hi": ("vec3", REQ), "periodic": ("bool3", [False, False, False])}
 MATERIAL = {"density": ("num", REQ), "youngs_modulus": ("num", None), "poisson_ratio": ("num", 0.25),
             "shear_modulus": ("num", None)}
@@ -232,6 +234,7 @@ def validate(raw: dict) -> dict:
     _positive(sim.get("dt_fraction"), "simulation.dt_fraction")
     _positive(sim.get("skin"), "simulation.skin", allow_zero=True)
     _positive(sim["max_overlap_fraction"], "simulation.max_overlap_fraction")
+    _positive(sim["energy_audit_threshold"], "simulation.energy_audit_threshold")
     if "domain" not in raw:
         raise ConfigError("domain: required table missing")
     cfg["domain"] = _check_table(raw["domain"], DOMAIN, "domain")

@@ -21,6 +21,7 @@ import numpy as np
 from pardem.config import ConfigError, config_fingerprint, physics_sections, to_toml
 from pardem.contact.laws import BY_NAME as CONTACT_LAWS
 from pardem.contact.laws.base import youngs_modulus as _youngs
+from pardem.energy import EnergyAudit, EnergyAuditError
 from pardem.engine import InstabilityError, SceneError, Simulation
 from pardem.io.checkpoint import StopSignal, clear_run_outputs, find_checkpoint, restore_checkpoint, \
     write_checkpoint
@@ -100,8 +101,9 @@ class Scene:
             dec = cfg["decomposition"]
             domain = MPIDomain(comm.mpi_comm, grid=dec.get("grid"), balance_every=dec["balance_every"],
                                balance_by=dec["balance_by"])
+        audit = EnergyAudit(s["energy_audit_threshold"]) if s["energy_audit"] else None
         self.sim = Simulation(d["lo"], d["hi"], d["periodic"], s["gravity"], s.get("skin"),
-                              s["max_overlap_fraction"], s["seed"], domain=domain)
+                              s["max_overlap_fraction"], s["seed"], domain=domain, energy_audit=audit)
         sim = self.sim
         for name, m in cfg["materials"].items():
             e = _youngs(m) if ("youngs_modulus" in m or "shear_modulus" in m) else math.nan
@@ -321,7 +323,8 @@ def run_scene(cfg: dict, out_dir: str, steps=None, until=None, comm=None, overwr
             scene.insert_due()
             if writer is not None and (sim.step_count % snap_every == 0 or sim.step_count >= total):
                 writer.write_snapshot(sim)
-                writer.append_series("run", sim_series(sim))
+                audit = sim.energy_audit.series_terms() if sim.energy_audit is not None else {}
+                writer.append_series("run", sim_series(sim, **audit))
             if sim.step_count % interval < chunk or sim.step_count >= total:
                 contacts = sim.contacts
                 progress.update(sim.step_count, sim.time,
@@ -347,6 +350,11 @@ def run_scene(cfg: dict, out_dir: str, steps=None, until=None, comm=None, overwr
         message = str(exc)
         if rank == 0:
             print(f"pardem: error: {message}", file=sys.stderr)
+    except EnergyAuditError as exc:         # collective: every rank closed the same interval
+        status = "energy_audit"
+        message = audit_stop_message(exc, out_dir)
+        if rank == 0:
+            print(f"pardem: error: {message}", file=sys.stderr)
     finally:
         stop.restore()
     work = sim.domain.work_per_rank(sim)
@@ -363,6 +371,7 @@ def run_scene(cfg: dict, out_dir: str, steps=None, until=None, comm=None, overwr
         "inserted": scene.inserted, "not_inserted": int(sum(p["remaining"] for p in scene.pending)),
         "wall_forces_N": {w.name: sim.wall_force[k].tolist() for k, w in enumerate(sim.walls)},
         "warnings": warnings, "restarted_from": restart,
+        "energy_audit": sim.energy_audit.summary() if sim.energy_audit is not None else None,
     }
     failure = None
     try:
@@ -379,6 +388,14 @@ def run_scene(cfg: dict, out_dir: str, steps=None, until=None, comm=None, overwr
     if failure is not None:
         raise OutputError(failure, collective=True)
     return summary
+
+
+def audit_stop_message(exc, run_dir: str) -> str:
+    """The energy audit's line, with the checkpoint a restart continues from when there is one (the
+    last written before the failing interval; none is written after it: that state is not trusted)."""
+    from pardem.io.checkpoint import find_checkpoint
+    ck = find_checkpoint(run_dir)
+    return f"{exc}" + (f" (the last checkpoint before it: {ck})" if ck else "")
 
 
 def write_state_parts(sim, directory: str):
