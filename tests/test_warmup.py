@@ -14,7 +14,7 @@ from pardem.comm import SerialComm
 ROOT = Path(__file__).resolve().parents[1]
 PARDEM = [sys.executable, "-m", "pardem.cli"]
 
-# `pardem run ARGS` on every rank under a CompileLog; one line per rank: what it compiled
+# `pardem run ARGS` on every rank under a CompileLog; one line per rank (after a line break): what it compiled
 _LOGGED_RUN = """
 import json, sys
 from pardem.cli import main
@@ -22,7 +22,7 @@ from pardem.comm import get_comm
 from pardem.warmup import CompileLog
 with CompileLog() as log:
     code = main(sys.argv[1:])
-print("COMPILED " + json.dumps({"rank": get_comm().rank, "code": code, "entries": log.entries}), flush=True)
+print("\\nCOMPILED " + json.dumps({"rank": get_comm().rank, "code": code, "entries": log.entries}), flush=True)
 """
 
 
@@ -78,7 +78,8 @@ def test_demo_on_two_ranks_compiles_nothing_after_the_warmup(tmp_path):
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env, cwd=ROOT)
     if warmup.source_stamps() != sources:      # edited meanwhile (a shared working tree): another cache
         pytest.skip("a pardem source changed during the test; its kernels were compiled afresh")
-    rows = [json.loads(line.split(" ", 1)[1]) for line in res.stdout.splitlines() if line.startswith("COMPILED ")]
+    # mpirun merges the ranks' output: another rank's unfinished line may stand before ours
+    rows = [json.loads(line.split("COMPILED ", 1)[1]) for line in res.stdout.splitlines() if "COMPILED {" in line]
     assert len(rows) == 2, res.stdout[-3000:] + res.stderr[-3000:]
     for r in rows:
         assert r["code"] == 0, res.stdout[-3000:] + res.stderr[-3000:]
