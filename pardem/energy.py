@@ -81,6 +81,7 @@ class EnergyAudit:
         self._max_of = ""
         self.intervals = 0
         self.last: dict = {}
+        self.judged = True             # whether the open interval's residual can stop the run (:meth:`open`)
 
     # ---------------------------------------------------------------- accumulation
     def accumulator(self, sim) -> np.ndarray:
@@ -143,13 +144,21 @@ class EnergyAudit:
 
     @staticmethod
     def _mark(sim):
-        return (sim.step_count, sim.scene_version, sim.dt, sim.wall_shift.tobytes(), sim.wall_active.tobytes())
+        return (sim.step_count, sim.scene_version, sim.dt, sim.wall_shift.tobytes(), sim.wall_active.tobytes(),
+                sim.periodic.tobytes())
 
     def open(self, sim):
         """Start an interval at the current state (collective); the last interval's end is reused when
         nothing changed since (same step, same bodies, walls where they were)."""
         mark = self._mark(sim)
         if self.start is None or self.mark != mark:
+            # An interval that begins where periodicity was switched or a wall (de)activated is
+            # recorded but not judged: the contacts across the former boundary, or with the wall,
+            # end at its first step, and their stored energy with them (an adhesive contact's is
+            # negative, so its end reads as energy created). Seen: the periodic cuboid's relax stage
+            # "created" twice the energy it turned over at 0.27 T_c (tests/test_scaling.py smoke run).
+            self.judged = not (self.mark is not None and self.start is not None
+                               and (self.mark[4] != mark[4] or self.mark[5] != mark[5]))
             self.flush(sim)
             self.partials[:] = 0.0
             self.counts[:] = 0
@@ -186,14 +195,17 @@ class EnergyAudit:
         for k in self.totals:
             self.totals[k] += rec[k]
         self.intervals += 1
-        self.max_ratio = max(self.max_ratio, rec["residual_ratio"])
+        judged, self.judged = self.judged, True
+        rec["judged"] = judged
         if self._max_of != self.stage:
             self._max_of, self.stage_max_ratio = self.stage, 0.0
-        self.stage_max_ratio = max(self.stage_max_ratio, rec["residual_ratio"])
+        if judged:          # the largest ratios are those of the intervals that could stop the run
+            self.max_ratio = max(self.max_ratio, rec["residual_ratio"])
+            self.stage_max_ratio = max(self.stage_max_ratio, rec["residual_ratio"])
         self.last = rec
         self.start = end
         self.mark = self._mark(sim)
-        if not math.isfinite(rec["residual_ratio"]) or rec["residual_ratio"] > self.threshold:
+        if judged and (not math.isfinite(rec["residual_ratio"]) or rec["residual_ratio"] > self.threshold):
             raise EnergyAuditError(self.message(sim, rec))
         return rec
 

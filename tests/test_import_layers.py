@@ -10,7 +10,7 @@ ROOT = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
 LAYERS = [
     ("pardem.schema",),
     ("pardem.contact", "pardem.particles", "pardem.neighbor", "pardem.walls", "pardem.integrate",
-     "pardem.exact_sum"),
+     "pardem.exact_sum", "pardem.energy"),
     ("pardem.scaling",),
     ("pardem.config",),
     ("pardem.engine",),
