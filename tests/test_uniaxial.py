@@ -112,8 +112,11 @@ def test_bad_presets_refused(change, fragment):
 
 
 def test_unstable_run_keeps_data_and_names_the_cause(tmp_path):
+    # the engine's own instability path (the energy audit, on by default, stops such a run earlier
+    # with status 65: tests/test_energy_audit.py)
     out = tmp_path / "unstable"
-    r = _pardem("run", str(TINY), "--out", str(out), "--set", "simulation.dt_fraction=1.6")
+    r = _pardem("run", str(TINY), "--out", str(out), "--set", "simulation.dt_fraction=1.6",
+                "--set", "simulation.energy_audit=false")
     assert r.returncode == 1
     assert "unstable at step" in r.stderr and "overlap" in r.stderr and "1.6 T_c" in r.stderr
     assert (out / "loading_series.csv").exists() and (out / "summary.json").exists()

@@ -78,8 +78,10 @@ def test_demo_on_two_ranks_compiles_nothing_after_the_warmup(tmp_path):
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env, cwd=ROOT)
     if warmup.source_stamps() != sources:      # edited meanwhile (a shared working tree): another cache
         pytest.skip("a pardem source changed during the test; its kernels were compiled afresh")
-    # mpirun merges the ranks' output: another rank's unfinished line may stand before ours
-    rows = [json.loads(line.split("COMPILED ", 1)[1]) for line in res.stdout.splitlines() if "COMPILED {" in line]
+    # mpirun merges the ranks' output: another rank's unfinished line may stand before ours, and
+    # another rank's text may follow ours on the same line (read the one JSON object, not the rest)
+    decode = json.JSONDecoder().raw_decode
+    rows = [decode(line.split("COMPILED ", 1)[1])[0] for line in res.stdout.splitlines() if "COMPILED {" in line]
     assert len(rows) == 2, res.stdout[-3000:] + res.stderr[-3000:]
     for r in rows:
         assert r["code"] == 0, res.stdout[-3000:] + res.stderr[-3000:]
